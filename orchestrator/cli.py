@@ -1,0 +1,64 @@
+"""The ``orchestrate`` command line.
+
+Each subcommand has its own small parser and maps onto one function. ``main(argv)`` returns the
+exit code (0 ok, 1 a failed run or check, 2 bad usage), so tests call it in-process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from slewgear import __version__
+
+__all__ = ["main"]
+
+
+def _cases(argv: list[str]) -> int:
+    from slewgear.reference import main as reference_main
+
+    return reference_main(argv)
+
+
+_COMMANDS = {
+    "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
+                      "(see 'orchestrate cases --help')"),
+}
+
+
+def main(argv=None) -> int:
+    """Run ``orchestrate``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; ``sys.argv[1:]`` when None.
+
+    Returns
+    -------
+    int
+        Exit code.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(
+        prog="orchestrate",
+        description="slewgear: integrated noncircular-gear and regulator design for slewing "
+                    "flexible structures, as FMI 2.0 co-simulation components.",
+        epilog="commands:\n" + "\n".join(f"  {k:10s} {v[1]}" for k, v in _COMMANDS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"slewgear {__version__}")
+    parser.add_argument("command", choices=sorted(_COMMANDS), help="what to do")
+    parser.add_argument("args", nargs=argparse.REMAINDER, help="arguments of the command")
+    try:
+        ns = parser.parse_args(argv[:1] if argv and not argv[0].startswith("-") else argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    func = _COMMANDS[ns.command][0]
+    try:
+        return func(argv[1:])
+    except SystemExit as exc:  # a subcommand's argparse: --help (0) or bad usage (2)
+        return int(exc.code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

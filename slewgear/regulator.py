@@ -1,0 +1,127 @@
+"""Linear-quadratic regulator in the seed's sign convention (Eqs 26-29).
+
+The seed writes the command as ``E = G (eps - eps_ref)`` with ``G = -K_LQR``, so Table 2b's G has
+``-0.8944`` on the angle; ``K_LQR = R^-1 B' P`` with ``P`` the stabilising solution of the
+continuous algebraic Riccati equation ``A'P + PA - P B R^-1 B' P + Q = 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+__all__ = ["LQRResult", "lqr", "design_gain", "regulator_command"]
+
+
+@dataclass(frozen=True)
+class LQRResult:
+    """Result of :func:`lqr`.
+
+    Attributes
+    ----------
+    G : ndarray, shape (n_inputs, n_states)
+        Gain in the paper's sign: ``E = G (eps - eps_ref)`` (so ``G = -K``).
+    K : ndarray, shape (n_inputs, n_states)
+        Conventional LQR gain, ``u = -K x``.
+    P : ndarray, shape (n_states, n_states)
+        Riccati solution.
+    poles : ndarray, shape (n_states,)
+        Closed-loop eigenvalues of ``A - B K`` [1/s], sorted by magnitude.
+    """
+
+    G: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+    poles: np.ndarray
+
+
+def lqr(A, B, Q, R) -> LQRResult:
+    """Infinite-horizon continuous LQR gain.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        State matrix.
+    B : array_like, shape (n, m)
+        Input matrix.
+    Q : array_like, shape (n, n)
+        State weight, symmetric positive semidefinite.
+    R : array_like, shape (m, m)
+        Input weight, symmetric positive definite.
+
+    Returns
+    -------
+    LQRResult
+        Gains in both sign conventions, Riccati solution and closed-loop poles.
+
+    Raises
+    ------
+    ValueError
+        If the shapes do not match or R is not positive definite.
+
+    Examples
+    --------
+    >>> r = lqr([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], np.eye(2), [[1.0]])
+    >>> r.K.round(4)
+    array([[1.    , 1.7321]])
+    """
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    B = np.atleast_2d(np.asarray(B, dtype=float))
+    Q = np.atleast_2d(np.asarray(Q, dtype=float))
+    R = np.atleast_2d(np.asarray(R, dtype=float))
+    n, m = B.shape
+    if A.shape != (n, n) or Q.shape != (n, n) or R.shape != (m, m):
+        raise ValueError(f"lqr: expected A {n}x{n}, Q {n}x{n}, R {m}x{m} for B {n}x{m} but "
+                         f"found A {A.shape}, Q {Q.shape}, R {R.shape}")
+    if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
+        raise ValueError(f"R: expected a positive definite weight but found {R.tolist()}")
+    P = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    poles = np.linalg.eigvals(A - B @ K)
+    return LQRResult(G=-K, K=K, P=P, poles=poles[np.argsort(np.abs(poles))])
+
+
+def design_gain(structure, Q, R, joint_inertia=None) -> LQRResult:
+    """LQR on a structure's linearised unit-torque design plant (seed Section 3.4).
+
+    Parameters
+    ----------
+    structure : Structure
+        :class:`~slewgear.beam.SingleBeam` or :class:`~slewgear.articulated.ArticulatedBeams`.
+    Q, R : array_like
+        Weights on the state ``eps = [xi, xi_dot]`` and on the joint torques.
+    joint_inertia : array_like, optional
+        Inertia added at the joints of the design plant [kg.m2]; the seed's tables use none.
+
+    Returns
+    -------
+    LQRResult
+    """
+    A, B = structure.linearized(joint_inertia)
+    return lqr(A, B, Q, R)
+
+
+def regulator_command(G, x, x_ref, limit=None) -> np.ndarray:
+    """Regulator output ``E = G (x - x_ref)``, optionally clipped to ``[-limit, limit]``.
+
+    Parameters
+    ----------
+    G : array_like, shape (n_inputs, n_states)
+        Gain in the paper's sign.
+    x, x_ref : array_like, shape (n_states,)
+        Measured and reference states.
+    limit : float or array_like, optional
+        Symmetric saturation of each command [V]; None for no saturation.
+
+    Returns
+    -------
+    ndarray, shape (n_inputs,)
+        Commands [V].
+    """
+    E = np.asarray(G, dtype=float) @ (np.asarray(x, dtype=float) - np.asarray(x_ref, dtype=float))
+    if limit is not None:
+        lim = np.asarray(limit, dtype=float)
+        E = np.clip(E, -lim, lim)
+    return E

@@ -1,0 +1,180 @@
+"""Gear laws: synthesis, closed form vs quadrature, geometric convexity, validation."""
+
+import numpy as np
+import pytest
+
+from slewgear import (
+    CircularGear,
+    GearLaw,
+    HyperbolicGear,
+    ParameterError,
+    TabulatedGear,
+    convexity,
+    pitch_curves,
+)
+from slewgear.gears import pitch_radii
+from slewgear.paper import SINGLE_GEARS, TWO_BEAM_GEARS
+
+SEED_GEARS = {
+    "single general": SINGLE_GEARS["general"],
+    "single optimal": SINGLE_GEARS["optimal"],
+    "two general joint 1": TWO_BEAM_GEARS["general"][0],
+    "two general joint 2": TWO_BEAM_GEARS["general"][1],
+    "two optimal joint 1": TWO_BEAM_GEARS["optimal"][0],
+    "two optimal joint 2": TWO_BEAM_GEARS["optimal"][1],
+}
+C = 0.10
+
+
+def wavy_law(n=241, amp=0.6, k=6):
+    """A law whose pitch curves have inflections: N = 1 + amp sin(k theta)."""
+    th = np.linspace(0, np.pi / 2, n)
+    return TabulatedGear(th, 1 + amp * np.sin(k * th), centre_distance=C)
+
+
+@pytest.mark.parametrize("c", SEED_GEARS.values(), ids=SEED_GEARS.keys())
+def test_radii_close_the_centre_distance(c):
+    g = HyperbolicGear(*c, centre_distance=C)
+    th = np.linspace(-0.2, np.pi / 2 + 0.2, 101)
+    r1, r2 = g.pitch_radii(th)
+    np.testing.assert_allclose(r1 + r2, C, rtol=1e-15, atol=1e-16)
+    np.testing.assert_allclose(r1 / r2, g.ratio(th), rtol=1e-13)
+
+
+@pytest.mark.parametrize("c", SEED_GEARS.values(), ids=SEED_GEARS.keys())
+def test_input_angle_closed_form_equals_quadrature(c):
+    g = HyperbolicGear(*c)
+    th = np.linspace(0, np.pi / 2, 23)
+    closed = g.input_angle(th)
+    by_quadrature = GearLaw._input_angle(g, th)  # the generic path, on the same law
+    np.testing.assert_allclose(closed, by_quadrature, rtol=0, atol=1e-10)
+
+
+def test_tabulated_reproduces_hyperbolic():
+    h = HyperbolicGear(0.153083, 1.81478)
+    th = np.linspace(0, np.pi / 2, 400)
+    t = TabulatedGear(th, h.ratio(th))
+    x = np.linspace(0, np.pi / 2, 37)
+    np.testing.assert_allclose(t.ratio(x), h.ratio(x), rtol=1e-6)
+    np.testing.assert_allclose(t.input_angle(x), h.input_angle(x), rtol=1e-6, atol=1e-9)
+
+
+def test_range_rule_outside_slew_range():
+    g = HyperbolicGear(0.14, 1.81692)
+    end = np.pi / 2
+    assert g.ratio(end + 0.3) == pytest.approx(g.ratio(end))
+    assert g.ratio(-0.1) == pytest.approx(g.ratio(0.0))
+    assert g.ratio_derivative(end + 0.3) == 0.0 and g.ratio_derivative(-0.1) == 0.0
+    assert g.ratio_and_slope(end + 0.3) == (pytest.approx(float(g.ratio(end))), 0.0)
+    # theta1 continues with the end ratio
+    assert g.input_angle(end + 0.3) == pytest.approx(g.input_angle(end) + 0.3 / g.ratio(end))
+    n, dn = g.ratio_and_slope(0.7)
+    assert n == pytest.approx(float(g.ratio(0.7))) and dn == pytest.approx(
+        float(g.ratio_derivative(0.7)))
+
+
+def _geometric_curvature_sign(phi, r):
+    """Signed curvature of the Cartesian curve (r cos phi, r sin phi), by finite differences."""
+    x, y = r * np.cos(phi), r * np.sin(phi)
+    dx, dy = np.gradient(x, phi), np.gradient(y, phi)
+    ddx, ddy = np.gradient(dx, phi), np.gradient(dy, phi)
+    return (dx * ddy - dy * ddx) / (dx**2 + dy**2) ** 1.5
+
+
+def test_circular_gear_is_convex_with_unit_margin():
+    rep = convexity(CircularGear(centre_distance=C))
+    assert rep.convex
+    assert rep.driver.margin == pytest.approx(1.0) and rep.driven.margin == pytest.approx(1.0)
+    assert rep.driven.min_radius_of_curvature == pytest.approx(C / 2)
+
+
+def test_law_with_inflection_is_not_convex_and_margin_is_analytic():
+    law = wavy_law()
+    rep = convexity(law, samples=20001)
+    assert not rep.convex and not rep.driven.convex and rep.driven.concave_intervals
+    # analytic driven curve r2 = C/(2 + a sin k th)
+    a, k = 0.6, 6
+    th = np.linspace(0, np.pi / 2, 20001)
+    d = 2 + a * np.sin(k * th)
+    d1 = a * k * np.cos(k * th)
+    d2 = -a * k**2 * np.sin(k * th)
+    r = C / d
+    r1 = -C * d1 / d**2
+    r2 = -C * (d2 * d - 2 * d1**2) / d**3
+    margin = np.min((r**2 + 2 * r1**2 - r * r2) / (r**2 + r1**2))
+    assert rep.driven.margin == pytest.approx(margin, rel=2e-3)
+    assert margin < 0
+
+
+@pytest.mark.parametrize("law", [
+    HyperbolicGear(*SINGLE_GEARS["general"]), HyperbolicGear(*SINGLE_GEARS["optimal"]),
+    HyperbolicGear(*TWO_BEAM_GEARS["general"][0]), wavy_law(),
+], ids=["single-general", "single-optimal", "two-general-1", "wavy"])
+def test_convexity_agrees_with_cartesian_geometry(law):
+    """The analytic polar test and a finite-difference curvature of the drawn curve agree."""
+    rep = convexity(law, samples=4001)
+    pc = pitch_curves(law, samples=4001)
+    for curve, angle, radius in ((rep.driver, "theta1", "r1"), (rep.driven, "theta2", "r2")):
+        kappa = _geometric_curvature_sign(pc[angle], pc[radius])[2:-2]
+        assert curve.convex == bool(np.all(kappa > 0))
+        # radius of curvature minimum agrees too
+        assert curve.min_radius_of_curvature == pytest.approx(np.min(1 / np.abs(kappa)), rel=1e-2)
+
+
+def test_pitch_curves_points_are_consistent():
+    g = HyperbolicGear(0.14, 1.81692, centre_distance=C)
+    pc = pitch_curves(g)
+    np.testing.assert_allclose(np.hypot(pc["x1"], pc["y1"]) + np.hypot(pc["x2"], pc["y2"]), C,
+                               rtol=1e-14)
+    np.testing.assert_allclose(pc["theta1"], g.input_angle(pc["theta2"]))
+
+
+@pytest.mark.parametrize("c1, c2, name, what", [
+    (-0.5, 1.8, "c1", "c1 \\+ theta2 != 0"),
+    (0.0, 1.8, "c1", "c1 \\+ theta2 != 0"),
+    (0.15, -1.8, "c1, c2", "positive gear ratio"),
+    (0.15, 0.1, "c1, c2", "min_ratio = 0.1"),
+    (float("nan"), 1.8, "c1", "finite"),
+], ids=["singular-inside", "singular-at-0", "negative", "below-min", "nan"])
+def test_impossible_laws_are_refused_by_name(c1, c2, name, what):
+    with pytest.raises(ParameterError, match=what) as err:
+        HyperbolicGear(c1, c2)
+    assert err.value.name == name
+    assert "expected" in str(err.value) and "but found" in str(err.value)
+
+
+def test_configured_minimum_ratio():
+    HyperbolicGear(0.15, 0.2, min_ratio=0.05)
+    with pytest.raises(ParameterError, match="min_ratio = 0.2"):
+        HyperbolicGear(0.15, 0.2, min_ratio=0.2)
+
+
+def test_tabulated_law_validation():
+    th = np.linspace(0, 1, 5)
+    with pytest.raises(ParameterError, match="positive gear ratio"):
+        TabulatedGear(th, [1, 0.5, -0.1, 0.5, 1])
+    with pytest.raises(ParameterError, match="strictly increasing"):
+        TabulatedGear([0, 0.5, 0.4, 1.0], [1, 1, 1, 1])
+
+
+def test_pitch_radii_function():
+    r1, r2 = pitch_radii(3.0, 0.1)
+    assert (r1, r2) == (pytest.approx(0.075), pytest.approx(0.025))
+
+
+def test_non_convex_seed_gear_still_constructs():
+    """Non-convexity is reported, never a reason to refuse (the seed's own cases must run)."""
+    g = HyperbolicGear(*SINGLE_GEARS["general"])
+    assert not convexity(g).convex
+    assert "NOT convex" in convexity(g).summary()
+
+
+def test_generic_quadrature_matches_adaptive_quad():
+    from scipy.integrate import quad
+
+    law = wavy_law()
+    knots = law.points[0]
+    for x in (0.37, 1.1, np.pi / 2):
+        ref = quad(lambda s: 1 / law.ratio(s), 0, x, points=knots[(knots > 0) & (knots < x)],
+                   epsabs=1e-14, limit=1000)[0]
+        assert law.input_angle(x) == pytest.approx(ref, abs=1e-12)

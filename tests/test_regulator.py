@@ -1,0 +1,56 @@
+"""LQR: the seed's Table 2b and Table 5b gains from Tables 2a / 5a, and the stiffness facts."""
+
+import numpy as np
+import pytest
+
+from slewgear import ArticulatedBeams, BeamParams, SingleBeam, design_gain, lqr, paper
+
+
+@pytest.fixture(scope="module")
+def single():
+    return design_gain(SingleBeam(BeamParams()), paper.TABLE2A_Q, paper.TABLE2A_R)
+
+
+@pytest.fixture(scope="module")
+def two():
+    return design_gain(ArticulatedBeams(BeamParams(n_modes=2)), paper.TABLE5A_Q, paper.TABLE5A_R)
+
+
+@pytest.mark.parametrize("k", range(8), ids=[f"G[{k}]" for k in range(8)])
+def test_table2b_element(single, k):
+    """Table 2b prints 4 decimals; the pinned tolerance 5e-4 allows rounding plus margin."""
+    assert abs(single.G[0, k] - paper.TABLE2B_G[0, k]) <= paper.TABLE2B_TOL
+
+
+@pytest.mark.parametrize("i, k", [(i, k) for i in range(2) for k in range(12)],
+                         ids=[f"G[{i},{k}]" for i in range(2) for k in range(12)])
+def test_table5b_element(two, i, k):
+    """Pinned 1e-2: the two-beam M as printed reproduces Table 5b to about 6e-3 at worst."""
+    assert abs(two.G[i, k] - paper.TABLE5B_G[i, k]) <= paper.TABLE5B_TOL
+
+
+def test_sign_convention(single):
+    assert single.G[0, 0] < 0  # Table 2b's G has -0.8944 on the angle
+    np.testing.assert_allclose(single.G, -single.K)
+    # -K00 = -sqrt(Q00/R) exactly for a pure-angle integrator channel
+    assert single.G[0, 0] == pytest.approx(-np.sqrt(80 / 100), rel=1e-9)
+
+
+def test_closed_loop_is_stable_and_stiff(single, two):
+    assert np.all(single.poles.real < 0) and np.all(two.poles.real < 0)
+    # "Stiffness" in the spec: a pole near 4,300 rad/s (single, circular), 1,350 (two beams)
+    assert abs(single.poles[-1]) == pytest.approx(4300, rel=0.02)
+    assert abs(two.poles[-1]) == pytest.approx(1350, rel=0.02)
+
+
+def test_lqr_double_integrator_analytic():
+    r = lqr([[0, 1], [0, 0]], [[0], [1]], np.diag([4.0, 1.0]), [[1.0]])
+    # K = [sqrt(q1/r), sqrt(q2/r + 2 sqrt(q1/r))]
+    np.testing.assert_allclose(r.K, [[2.0, np.sqrt(1 + 4.0)]], rtol=1e-12)
+
+
+def test_lqr_rejects_bad_shapes_and_weights():
+    with pytest.raises(ValueError, match="expected A 2x2"):
+        lqr(np.eye(3), [[0], [1]], np.eye(2), [[1.0]])
+    with pytest.raises(ValueError, match="R: expected a positive definite"):
+        lqr([[0, 1], [0, 0]], [[0], [1]], np.eye(2), [[0.0]])
