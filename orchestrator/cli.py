@@ -20,7 +20,14 @@ def _cases(argv: list[str]) -> int:
     return reference_main(argv)
 
 
+def _build(argv: list[str]) -> int:
+    from .build import main as build_main
+
+    return build_main(argv)
+
+
 _COMMANDS = {
+    "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
     "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
                       "(see 'orchestrate cases --help')"),
 }

@@ -1,0 +1,258 @@
+"""Build the slewgear FMUs with pythonfmu, reproducibly (``orchestrate build``).
+
+Each FMU is built in its own Python process (pythonfmu imports the slave script by module name,
+and two builds in one process can pick up each other's modules), from its facade script with the
+``slewgear_fmi`` glue inlined (see :func:`inline_glue`), bundling the ``slewgear`` physics
+package into ``resources/``. The model description is then
+completed, and the archive rewritten deterministically:
+
+* ``<Outputs>`` get ``dependencies`` from each component's feedthrough table (the beams declare
+  none, so a master can order Gauss-Seidel sweeps from the model structure);
+* ``<UnitDefinitions>`` and a ``unit`` on every Real variable (pythonfmu has no unit attribute);
+* the GUID becomes a hash of the archive's content and ``generationDateAndTime`` a fixed date
+  (``SOURCE_DATE_EPOCH`` if set), and zip entries are sorted with fixed timestamps, so the same
+  sources always give byte-identical FMUs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import hashlib
+import io
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import uuid
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import slewgear
+from slewgear.components import COMPONENTS
+
+__all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "default_build_dir", "main"]
+
+REPO = Path(__file__).resolve().parents[1]
+FMU_SOURCES = REPO / "fmus"
+_ZIP_DATE = (2026, 1, 1, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """One FMU: its model identifier and the facade script that defines it."""
+
+    model: str
+    script: Path
+
+    @property
+    def filename(self) -> str:
+        """File name of the built FMU."""
+        return f"{self.model}.fmu"
+
+
+FMUS = (
+    FmuSpec("MotorGear", FMU_SOURCES / "motor_gear" / "slewgear_motor_gear.py"),
+    FmuSpec("FlexBeam", FMU_SOURCES / "flex_beam" / "slewgear_flex_beam.py"),
+    FmuSpec("ArticulatedBeam", FMU_SOURCES / "flex_beam" / "slewgear_articulated_beam.py"),
+    FmuSpec("Controller", FMU_SOURCES / "controller" / "slewgear_controller.py"),
+    FmuSpec("ArticulatedController",
+            FMU_SOURCES / "controller" / "slewgear_articulated_controller.py"),
+)
+"""Every FMU the project ships, by model identifier."""
+
+
+def default_build_dir() -> Path:
+    """Where ``orchestrate build`` puts FMUs by default: ``build/fmus`` in the checkout."""
+    return REPO / "build" / "fmus"
+
+
+class BuildError(RuntimeError):
+    """An FMU could not be built; the message carries pythonfmu's output."""
+
+
+_BUILD_ONE = """
+import sys
+from pythonfmu import FmuBuilder
+script, dest, *project = sys.argv[1:]
+FmuBuilder.build_FMU(script, dest=dest, project_files=project, canGetAndSetFMUstate=True,
+                     canSerializeFMUstate=True, needsExecutionTool=True)
+"""
+
+
+def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
+    """Build one FMU into ``out_dir`` and complete its model description.
+
+    Parameters
+    ----------
+    spec : FmuSpec
+        Which FMU.
+    out_dir : Path
+        Destination directory (created if needed).
+
+    Returns
+    -------
+    Path
+        The FMU file.
+
+    Raises
+    ------
+    BuildError
+        If pythonfmu fails.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / spec.filename
+    physics = Path(slewgear.__file__).resolve().parent
+    with tempfile.TemporaryDirectory(prefix="slewgear-build-") as tmp:
+        script = Path(tmp) / "src" / spec.script.name
+        script.parent.mkdir()
+        script.write_text(inline_glue(spec.script.read_text()))
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(physics.parent), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+        proc = subprocess.run(
+            [sys.executable, "-c", _BUILD_ONE, str(script), tmp, str(physics)],
+            capture_output=True, text=True, env=env, cwd=tmp)
+        built = Path(tmp) / spec.filename
+        if proc.returncode != 0 or not built.exists():
+            raise BuildError(f"building {spec.filename} failed:\n{proc.stdout}{proc.stderr}")
+        data = _finish(built.read_bytes(), COMPONENTS[spec.model])
+    partial = target.with_suffix(".fmu.part")
+    partial.write_bytes(data)
+    partial.replace(target)
+    return target
+
+
+GLUE = FMU_SOURCES / "slewgear_fmi.py"
+_GLUE_IMPORT = "from slewgear_fmi import ComponentSlave\n"
+
+
+def inline_glue(facade: str) -> str:
+    """Replace the facade's import of :mod:`slewgear_fmi` by the glue's source.
+
+    pythonfmu 0.7 needs the slave's whole class hierarchy in the slave module (see
+    ``fmus/slewgear_fmi.py``).
+    """
+    if facade.count(_GLUE_IMPORT) != 1:
+        raise BuildError(f"a facade script must contain the line {_GLUE_IMPORT.strip()!r} once")
+    return facade.replace(_GLUE_IMPORT, "\n" + GLUE.read_text() + "\n")
+
+
+def build_all(out_dir: Path | None = None, models=None) -> list[Path]:
+    """Build every FMU (or those named in ``models``) into ``out_dir``.
+
+    Returns
+    -------
+    list of Path
+        The FMU files, in the order of :data:`FMUS`.
+    """
+    out_dir = Path(out_dir) if out_dir is not None else default_build_dir()
+    wanted = set(models) if models else None
+    unknown = (wanted or set()) - {s.model for s in FMUS}
+    if unknown:
+        raise ValueError(f"models: expected some of {[s.model for s in FMUS]} but found "
+                         f"{sorted(unknown)}")
+    return [build_fmu(s, out_dir) for s in FMUS if wanted is None or s.model in wanted]
+
+
+def _finish(fmu_bytes: bytes, component) -> bytes:
+    """Complete the model description and rewrite the archive deterministically."""
+    with zipfile.ZipFile(io.BytesIO(fmu_bytes)) as zin:
+        entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()}
+    content = hashlib.sha256()
+    for name in sorted(entries):
+        if name != "modelDescription.xml":
+            content.update(name.encode() + b"\0" + entries[name])
+    xml = _complete_model_description(entries["modelDescription.xml"], component,
+                                      content.hexdigest())
+    entries["modelDescription.xml"] = xml
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", compression=zipfile.ZIP_DEFLATED) as zout:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zout.writestr(info, entries[name])
+    return out.getvalue()
+
+
+def _complete_model_description(xml: bytes, component, content_hash: str) -> bytes:
+    root = ET.fromstring(xml)
+    ports = {p.name: p for p in component.ports}
+    # deterministic identity and date
+    identity = f"slewgear:{root.get('modelName')}:{content_hash}"
+    root.set("guid", "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, identity)) + "}")
+    epoch = int(os.environ.get("SOURCE_DATE_EPOCH", "1767225600"))  # 2026-01-01
+    stamp = datetime.datetime.fromtimestamp(epoch, datetime.UTC)
+    root.set("generationDateAndTime", stamp.strftime("%Y-%m-%dT%H:%M:%SZ"))
+    variables = root.find("ModelVariables")
+    index = {}
+    units = []
+    for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
+        name = sv.get("name")
+        index[name] = i
+        real = sv.find("Real")
+        unit = ports[name].unit
+        if real is not None and unit != "1":
+            real.set("unit", unit)
+            if unit not in units:
+                units.append(unit)
+    if units:
+        defs = ET.Element("UnitDefinitions")
+        for unit in units:
+            ET.SubElement(defs, "Unit", name=unit)
+        # UnitDefinitions come right after CoSimulation (before LogCategories) in the schema
+        pos = list(root).index(root.find("CoSimulation")) + 1
+        root.insert(pos, defs)
+    outputs = root.find("ModelStructure/Outputs")
+    if outputs is not None:
+        by_index = {v: k for k, v in index.items()}
+        for unknown in outputs.findall("Unknown"):
+            name = by_index[int(unknown.get("index"))]
+            deps = component.feedthrough.get(name)
+            if deps is not None:
+                unknown.set("dependencies", " ".join(str(index[d]) for d in deps))
+                if deps:
+                    unknown.set("dependenciesKind", " ".join("dependent" for _ in deps))
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def main(argv=None) -> int:
+    """``orchestrate build [--out DIR] [MODEL ...]``: build the FMUs.
+
+    Returns
+    -------
+    int
+        0 on success, 1 if a build failed, 2 on bad usage.
+    """
+    parser = argparse.ArgumentParser(
+        prog="orchestrate build",
+        description="Build the slewgear FMUs (FMI 2.0 co-simulation, pythonfmu) reproducibly: "
+                    "the same sources give byte-identical FMUs. Each bundles the slewgear "
+                    "package; running one needs a Python with numpy and scipy on the host.")
+    parser.add_argument("models", nargs="*", metavar="MODEL",
+                        help=f"which FMUs (default all): {', '.join(s.model for s in FMUS)}")
+    parser.add_argument("--out", type=Path, default=None,
+                        help=f"output directory (default {default_build_dir()})")
+    parser.add_argument("--json", action="store_true", help="print the built paths as JSON")
+    args = parser.parse_args(argv)
+    try:
+        paths = build_all(args.out, args.models or None)
+    except ValueError as exc:
+        print(f"orchestrate build: error: {exc}", file=sys.stderr)
+        return 2
+    except BuildError as exc:
+        print(f"orchestrate build: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps([str(p) for p in paths]))
+    else:
+        for p in paths:
+            print(f"built {p}")
+    return 0

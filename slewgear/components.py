@@ -1,0 +1,553 @@
+"""Co-simulation components: the port tables and step functions behind the FMUs.
+
+Each component is a plain Python object with named ports (parameters, inputs, outputs), an
+``initialize()`` that validates parameters and builds the model from :mod:`slewgear`, a
+``step(t, h)`` that advances it over one communication step with the inputs held, and
+``get_state()`` / ``set_state()`` that capture *everything* it needs to repeat a step. The FMU
+scripts in ``fmus/`` are thin facades over these objects; tests drive them directly too.
+
+The co-simulation split (see ``docs/fmus.md``):
+
+* :class:`MotorGearComponent` is algebraic (armature inductance neglected): from the command
+  ``E`` and the joint's ``theta``, ``theta_dot`` it outputs the drive torque ``tau = b E - c
+  theta_dot`` and the reflected rotor inertia ``J_reflected = Im/N**2`` -- never the
+  acceleration-dependent term, so no output depends on an input's derivative;
+* the beams (:class:`FlexBeamComponent`, :class:`ArticulatedBeamComponent`) take ``tau`` and
+  ``J_drive`` as inputs, add ``J_drive`` to the joint inertia and integrate; their outputs depend
+  on the state only (no direct feedthrough);
+* :class:`ControllerComponent` is algebraic: ``E = G (x - x_ref)``, optionally saturated.
+
+Outputs of the algebraic components are recomputed whenever an input changed, so reading them
+after setting inputs gives the current values, as FMI requires of direct feedthrough.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import paper
+from .articulated import ArticulatedBeams
+from .beam import SingleBeam
+from .drive import drive_output
+from .gears import (
+    DEFAULT_CENTRE_DISTANCE,
+    DEFAULT_MIN_RATIO,
+    SLEW_RANGE,
+    CircularGear,
+    HyperbolicGear,
+    convexity,
+)
+from .integrators import rk4, substeps
+from .params import TABLE1A_MOTOR, BeamParams, MotorParams, ParameterError
+from .regulator import regulator_command
+
+__all__ = ["Port", "Component", "MotorGearComponent", "FlexBeamComponent",
+           "ArticulatedBeamComponent", "ControllerComponent", "ArticulatedControllerComponent",
+           "COMPONENTS", "ports_markdown"]
+
+
+@dataclass(frozen=True)
+class Port:
+    """One named variable of a component.
+
+    Attributes
+    ----------
+    name : str
+        Variable name (FMI structured naming, e.g. ``q[1]``).
+    causality : {"parameter", "input", "output"}
+        FMI causality.
+    unit : str
+        SI unit ("1" for dimensionless).
+    description : str
+        Meaning; the FMU description is ``"<description> [<unit>]"``.
+    start : float or int
+        Default (start) value.
+    type : {"Real", "Integer"}
+        FMI type.
+    variability : {"fixed", "tunable", "continuous"}
+        FMI variability ("continuous" for inputs and outputs).
+    """
+
+    name: str
+    causality: str
+    unit: str
+    description: str
+    start: float | int = 0.0
+    type: str = "Real"
+    variability: str = "continuous"
+
+    @property
+    def fmi_description(self) -> str:
+        """Description with the unit, as written into the FMU."""
+        return f"{self.description} [{self.unit}]"
+
+
+def _par(name, unit, desc, start, *, tunable=False, integer=False):
+    return Port(name, "parameter", unit, desc, start, "Integer" if integer else "Real",
+                "tunable" if tunable else "fixed")
+
+
+def _in(name, unit, desc, start=0.0):
+    return Port(name, "input", unit, desc, float(start))
+
+
+def _out(name, unit, desc):
+    return Port(name, "output", unit, desc, 0.0)
+
+
+class Component:
+    """Base class: named values, lazy algebraic outputs, state capture.
+
+    Subclasses define ``ports`` (a tuple of :class:`Port`), ``feedthrough`` (output name ->
+    input names it depends on directly), :meth:`_build` (validate parameters, build the model),
+    :meth:`_update_outputs` and, if they have state, :meth:`_advance`. :meth:`_build` must keep
+    a non-empty state ``x`` (it is called again after :meth:`set_state`).
+    """
+
+    model_name = "Component"
+    description = ""
+    ports: tuple[Port, ...] = ()
+    feedthrough: dict[str, tuple[str, ...]] = {}
+
+    def __init__(self):
+        self.values = {p.name: p.start for p in self.ports}
+        self._by_name = {p.name: p for p in self.ports}
+        self.x = np.zeros(0)
+        self.time = 0.0
+        self.initialized = False
+        self._dirty = True
+
+    # -- values --------------------------------------------------------------------------
+    def port(self, name: str) -> Port:
+        """The port called ``name`` (a KeyError names the component)."""
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise KeyError(f"{self.model_name} has no variable {name!r}") from None
+
+    def set(self, name: str, value) -> None:
+        """Set a parameter or input value."""
+        p = self.port(name)
+        self.values[name] = int(value) if p.type == "Integer" else float(value)
+        if p.causality == "input":
+            self._dirty = True
+
+    def get(self, name: str):
+        """Current value of any port; outputs are brought up to date first."""
+        if self._dirty and self.initialized and self.port(name).causality == "output":
+            self._update_outputs()
+            self._dirty = False
+        return self.values[name]
+
+    def outputs(self) -> dict[str, float]:
+        """All output values, up to date."""
+        return {p.name: self.get(p.name) for p in self.ports if p.causality == "output"}
+
+    # -- life cycle ------------------------------------------------------------------------
+    def initialize(self, start_time: float = 0.0) -> list[str]:
+        """Validate parameters, build the model, set the initial state and outputs.
+
+        Returns
+        -------
+        list of str
+            Warnings worth showing the user (e.g. a non-convex gear); empty if none.
+
+        Raises
+        ------
+        ParameterError
+            For an impossible parameter set; the message names the parameter.
+        """
+        self.x = np.zeros(0)  # the state comes from the start parameters
+        warnings = self._build()
+        self.time = float(start_time)
+        self.initialized = True
+        self._update_outputs()
+        self._dirty = False
+        return warnings
+
+    def step(self, t: float, h: float) -> None:
+        """Advance from ``t`` to ``t + h`` with the inputs held, then update the outputs."""
+        if not self.initialized:
+            raise RuntimeError(f"{self.model_name}: step before initialize")
+        if not (h >= 0 and np.isfinite(h)):
+            raise ValueError(f"step size: expected a finite h >= 0 but found {h!r}")
+        with np.errstate(over="ignore", invalid="ignore"):  # a blow-up is reported below
+            self._advance(t, h)
+            if not np.all(np.isfinite(self.x)):
+                raise FloatingPointError(f"{self.model_name}: state is not finite after the "
+                                         f"step from t = {t:.9g} s")
+            self.time = t + h
+            self._update_outputs()
+        self._dirty = False
+
+    def get_state(self) -> dict:
+        """A deep copy of everything needed to repeat the future exactly."""
+        return {"values": dict(self.values), "x": self.x.copy(), "time": self.time,
+                "initialized": self.initialized}
+
+    def set_state(self, state: dict) -> None:
+        """Restore a state from :meth:`get_state` (the same state may be restored many times)."""
+        self.values = dict(state["values"])
+        self.x = np.array(state["x"], dtype=float)
+        self.time = float(state["time"])
+        self.initialized = bool(state["initialized"])
+        if self.initialized:
+            self._build()  # rebuilds the model from the restored parameters, keeps x
+        self._dirty = True
+
+    # -- to implement ----------------------------------------------------------------------
+    def _build(self) -> list[str]:
+        return []
+
+    def _advance(self, t: float, h: float) -> None:
+        pass
+
+    def _update_outputs(self) -> None:
+        pass
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _v(self, name):
+        return self.values[name]
+
+    def _positive(self, *names):
+        for n in names:
+            if not (np.isfinite(self._v(n)) and self._v(n) > 0):
+                raise ParameterError(n, "a finite value > 0", self._v(n))
+
+
+# ---------------------------------------------------------------------------------------------
+# Motor + step-down box + noncircular gear
+
+_M = TABLE1A_MOTOR
+
+
+class MotorGearComponent(Component):
+    """DC motor, step-down box and noncircular gear pair driving one joint (algebraic)."""
+
+    model_name = "MotorGear"
+    description = ("DC motor + step-down gearbox + band-wrapped noncircular gear pair (slewgear). "
+                   "Outputs the drive torque b*E - c*theta_dot and the reflected rotor inertia; "
+                   "the structure adds the inertia to its joint.")
+    ports = (
+        _par("Kt", "N.m/A", "motor torque constant K_t", _M.Kt),
+        _par("Kb", "V.s/rad", "back-emf constant K_b (0 for the ideal drive)", _M.Kb),
+        _par("Ra", "Ohm", "armature resistance R_a", _M.Ra),
+        _par("Im", "kg.m2", "rotor inertia I_m (0 for the ideal drive)", _M.Im),
+        _par("Cv", "N.m.s/rad", "viscous drag at the motor shaft C_v", _M.Cv),
+        _par("Np", "1", "step-down box output/input speed ratio N_p; 0 means Kt/Ra (pinned)", 0.0),
+        _par("gear_law", "1", "gear-ratio law: 0 circular 1:1, 1 hyperbolic c2/(c1 + theta2)", 0,
+             integer=True),
+        _par("c1", "rad", "hyperbolic law offset c1", 0.153083),
+        _par("c2", "rad", "hyperbolic law scale c2", 1.81478),
+        _par("C", "m", "centre distance of the cylinders", DEFAULT_CENTRE_DISTANCE),
+        _par("min_ratio", "1", "smallest admissible gear ratio over the slew range",
+             DEFAULT_MIN_RATIO),
+        _par("theta_max", "rad", "end of the slew range of the driven cylinder", SLEW_RANGE),
+        _in("E", "V", "armature voltage command"),
+        _in("theta", "rad", "joint (driven cylinder) angle"),
+        _in("theta_dot", "rad/s", "joint rate"),
+        _out("tau", "N.m", "drive torque on the joint without the inertia term, b*E - c*theta_dot"),
+        _out("J_reflected", "kg.m2", "rotor inertia reflected to the joint, Im/(N_g N_p)^2"),
+        _out("current", "A", "armature current"),
+        _out("motor_angle", "rad", "motor shaft angle theta1/N_p"),
+        _out("motor_speed", "rad/s", "motor shaft speed"),
+        _out("theta1", "rad", "input (driver) cylinder angle"),
+        _out("N_g", "1", "instantaneous gear ratio theta2_dot/theta1_dot"),
+        _out("r1", "m", "driver pitch radius at the contact"),
+        _out("r2", "m", "driven pitch radius at the contact"),
+    )
+    feedthrough = {
+        "tau": ("E", "theta", "theta_dot"), "J_reflected": ("theta",),
+        "current": ("E", "theta", "theta_dot"), "motor_angle": ("theta",),
+        "motor_speed": ("theta", "theta_dot"), "theta1": ("theta",), "N_g": ("theta",),
+        "r1": ("theta",), "r2": ("theta",),
+    }
+
+    def _build(self):
+        v = self.values
+        np_ = v["Np"]
+        self.motor = MotorParams(Kt=v["Kt"], Kb=v["Kb"], Ra=v["Ra"], Im=v["Im"], Cv=v["Cv"],
+                                 Np=None if np_ == 0 else np_)
+        law = v["gear_law"]
+        if law == 0:
+            self.gear = CircularGear(v["C"], v["theta_max"], v["min_ratio"])
+        elif law == 1:
+            self.gear = HyperbolicGear(v["c1"], v["c2"], v["C"], v["theta_max"], v["min_ratio"])
+        else:
+            raise ParameterError("gear_law", "0 (circular) or 1 (hyperbolic)", law)
+        rep = convexity(self.gear)
+        if rep.convex:
+            return []
+        return [f"gear {self.gear!r} is not convex (margin {rep.margin:.4g}):\n{rep.summary()}"]
+
+    def _update_outputs(self):
+        v = self.values
+        d = drive_output(self.motor, self.gear, v["E"], v["theta"], v["theta_dot"])
+        v.update(tau=float(d.torque), J_reflected=float(d.reflected_inertia),
+                 current=float(d.current), motor_angle=float(d.motor_angle),
+                 motor_speed=float(d.motor_speed), theta1=float(d.theta1), N_g=float(d.ratio),
+                 r1=float(d.r1), r2=float(d.r2))
+
+
+# ---------------------------------------------------------------------------------------------
+# Beams
+
+_B = BeamParams()
+_MAX_STEP_DOC = "largest internal RK4 substep"
+
+
+def _beam_params(v, n_modes, stations):
+    return BeamParams(length=v["L"], EI=v["EI"], rho=v["rho"], half_thickness=v["h"],
+                      n_modes=n_modes, hub_inertia=v["hub_inertia"],
+                      gauge_stations=stations, gauge_factors=(1.0,) * len(stations))
+
+
+def _beam_property_ports():
+    return (
+        _par("L", "m", "beam length", _B.length),
+        _par("EI", "N.m2", "flexural rigidity", _B.EI),
+        _par("rho", "kg/m", "mass per unit length", _B.rho),
+        _par("h", "m", "half thickness (strain gauges)", _B.half_thickness),
+        _par("hub_inertia", "kg.m2", "rigid hub inertia at each joint", _B.hub_inertia),
+        _par("max_step", "s", _MAX_STEP_DOC, 1e-3),
+    )
+
+
+class _BeamBase(Component):
+    """Shared stepping of the two structures."""
+
+    structure = None
+    n_joints = 1
+
+    def _advance(self, t, h):
+        tau = np.array([self.values[n] for n in self._tau_names])
+        J = np.array([self.values[n] for n in self._J_names])
+        n = substeps(h, self.values["max_step"])
+        s = self.structure
+        self.x = rk4(lambda tt, xx: s.derivatives(tt, xx, tau, J), t, self.x, h, n)
+
+    def _check_common(self):
+        self._positive("L", "EI", "rho", "h", "max_step")
+        if not (np.isfinite(self._v("hub_inertia")) and self._v("hub_inertia") >= 0):
+            raise ParameterError("hub_inertia", "a finite value >= 0", self._v("hub_inertia"))
+
+
+class FlexBeamComponent(_BeamBase):
+    """The single flexible cantilever (up to 3 assumed modes) slewing about its root."""
+
+    model_name = "FlexBeam"
+    description = ("Single flexible cantilever beam slewing about its root, clamped-free assumed "
+                   "modes (slewgear). Inputs: root torque and the drive's reflected inertia.")
+    MAX_MODES = 3
+    ports = (
+        *_beam_property_ports(),
+        _par("n_modes", "1", "number of assumed modes used (1 to 3; unused outputs stay 0)", 3,
+             integer=True),
+        *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station as a fraction of L", s)
+          for g, s in enumerate(_B.gauge_stations, start=1)],
+        _par("theta_start", "rad", "initial root angle", 0.0),
+        _par("theta_dot_start", "rad/s", "initial root rate", 0.0),
+        *[_par(f"q_start[{k}]", "m", f"initial modal coordinate {k}", 0.0) for k in range(1, 4)],
+        *[_par(f"q_dot_start[{k}]", "m/s", f"initial modal rate {k}", 0.0) for k in range(1, 4)],
+        _in("tau", "N.m", "torque at the root"),
+        _in("J_drive", "kg.m2", "drive inertia added at the root (reflected rotor inertia)"),
+        _out("theta", "rad", "root angle"),
+        *[_out(f"q[{k}]", "m", f"modal coordinate {k}") for k in range(1, 4)],
+        _out("theta_dot", "rad/s", "root rate"),
+        *[_out(f"q_dot[{k}]", "m/s", f"modal rate {k}") for k in range(1, 4)],
+        _out("tip_deflection", "m", "tip deflection in the rotating frame"),
+        *[_out(f"strain[{g}]", "V", f"strain gauge {g} output (unit conversion factor)")
+          for g in range(1, 4)],
+        _out("energy", "J", "mechanical energy of the beam (kinetic + strain), drive excluded"),
+    )
+    feedthrough = {p.name: () for p in ports if p.causality == "output"}
+    _tau_names = ("tau",)
+    _J_names = ("J_drive",)
+
+    def _build(self):
+        self._check_common()
+        m = self.values["n_modes"]
+        if m not in (1, 2, 3):
+            raise ParameterError("n_modes", "1, 2 or 3", m)
+        stations = tuple(self.values[f"gauge_station[{g}]"] for g in range(1, 4))
+        for g, s in enumerate(stations, start=1):
+            if not 0.0 <= s <= 1.0:
+                raise ParameterError(f"gauge_station[{g}]", "a fraction of L in [0, 1]", s)
+        self.structure = SingleBeam(_beam_params(self.values, m, stations))
+        v = self.values
+        if not self.x.size:
+            self.x = np.r_[v["theta_start"], [v[f"q_start[{k}]"] for k in range(1, m + 1)],
+                           v["theta_dot_start"], [v[f"q_dot_start[{k}]"] for k in range(1, m + 1)]]
+        return []
+
+    def _update_outputs(self):
+        s, x, v = self.structure, self.x, self.values
+        m = s.n_dof - 1
+        xi = x[: s.n_dof]
+        v["theta"], v["theta_dot"] = float(x[0]), float(x[s.n_dof])
+        for k in range(1, 4):
+            v[f"q[{k}]"] = float(x[k]) if k <= m else 0.0
+            v[f"q_dot[{k}]"] = float(x[s.n_dof + k]) if k <= m else 0.0
+        v["tip_deflection"] = s.tip_deflection(xi)
+        for g, e in enumerate(s.strains(xi), start=1):
+            v[f"strain[{g}]"] = float(e)
+        v["energy"] = float(s.energy(x))
+
+
+class ArticulatedBeamComponent(_BeamBase):
+    """The articulated two-beam structure (2 modes per beam), Eq 21 mass matrix as printed."""
+
+    model_name = "ArticulatedBeam"
+    description = ("Articulated two-beam flexible structure, beam 2 clamped at beam 1's tip, 2 "
+                   "assumed modes per beam (slewgear). Inputs: joint torques and drive inertias.")
+    ports = (
+        *_beam_property_ports(),
+        *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station on each beam, fraction of L",
+               s) for g, s in enumerate(_B.gauge_stations, start=1)],
+        *[_par(f"theta_start[{j}]", "rad", f"initial angle of joint {j}", 0.0) for j in (1, 2)],
+        *[_par(f"theta_dot_start[{j}]", "rad/s", f"initial rate of joint {j}", 0.0)
+          for j in (1, 2)],
+        *[_par(f"q_start[{k}]", "m", f"initial modal coordinate {k} (q11, q12, q21, q22)", 0.0)
+          for k in range(1, 5)],
+        *[_par(f"q_dot_start[{k}]", "m/s", f"initial modal rate {k}", 0.0) for k in range(1, 5)],
+        *[_in(f"tau[{j}]", "N.m", f"torque at joint {j}") for j in (1, 2)],
+        *[_in(f"J_drive[{j}]", "kg.m2", f"drive inertia added at joint {j}") for j in (1, 2)],
+        _out("theta[1]", "rad", "beam 1 root angle"),
+        _out("theta[2]", "rad", "beam 2 angle relative to beam 1"),
+        *[_out(f"q[{k}]", "m", f"modal coordinate {k} (q11, q12, q21, q22)") for k in range(1, 5)],
+        _out("theta_dot[1]", "rad/s", "beam 1 rate"),
+        _out("theta_dot[2]", "rad/s", "beam 2 relative rate"),
+        *[_out(f"q_dot[{k}]", "m/s", f"modal rate {k}") for k in range(1, 5)],
+        *[_out(f"tip_deflection[{j}]", "m", f"beam {j} tip deflection in its own frame")
+          for j in (1, 2)],
+        *[_out(f"strain[{g}]", "V", f"strain gauge output {g} (1-3 beam 1, 4-6 beam 2)")
+          for g in range(1, 7)],
+        _out("energy", "J", "mechanical energy of the structure, drives excluded"),
+    )
+    feedthrough = {p.name: () for p in ports if p.causality == "output"}
+    n_joints = 2
+    _tau_names = ("tau[1]", "tau[2]")
+    _J_names = ("J_drive[1]", "J_drive[2]")
+
+    def _build(self):
+        self._check_common()
+        stations = tuple(self.values[f"gauge_station[{g}]"] for g in range(1, 4))
+        for g, s in enumerate(stations, start=1):
+            if not 0.0 <= s <= 1.0:
+                raise ParameterError(f"gauge_station[{g}]", "a fraction of L in [0, 1]", s)
+        self.structure = ArticulatedBeams(_beam_params(self.values, 2, stations))
+        v = self.values
+        if not self.x.size:
+            self.x = np.r_[[v[f"theta_start[{j}]"] for j in (1, 2)],
+                           [v[f"q_start[{k}]"] for k in range(1, 5)],
+                           [v[f"theta_dot_start[{j}]"] for j in (1, 2)],
+                           [v[f"q_dot_start[{k}]"] for k in range(1, 5)]]
+        return []
+
+    def _update_outputs(self):
+        s, x, v = self.structure, self.x, self.values
+        for i, name in enumerate(s.state_names):
+            v[name] = float(x[i])
+        xi = x[: s.n_dof]
+        for j, d in enumerate(s.tip_deflections(xi), start=1):
+            v[f"tip_deflection[{j}]"] = float(d)
+        for g, e in enumerate(s.strains(xi), start=1):
+            v[f"strain[{g}]"] = float(e)
+        v["energy"] = float(s.energy(x))
+
+
+# ---------------------------------------------------------------------------------------------
+# Regulators
+
+def _controller_ports(state_names, state_units, gain, n_joints):
+    refs = ([_par("theta_ref", "rad", "set-point of the joint angle", np.pi / 2, tunable=True)]
+            if n_joints == 1 else
+            [_par(f"theta_ref[{j}]", "rad", f"set-point of joint angle {j}", np.pi / 2,
+                  tunable=True) for j in range(1, n_joints + 1)])
+    gains = [_par(f"G[{i},{k}]", "V/(state unit)",
+                  f"gain of command {i} on {name} ({unit})", float(gain[i - 1, k - 1]),
+                  tunable=True)
+             for i in range(1, n_joints + 1)
+             for k, (name, unit) in enumerate(zip(state_names, state_units, strict=True), 1)]
+    sat = [_par("E_max", "V", "symmetric command saturation; 0 means none", 0.0, tunable=True)]
+    ins = [_in(name, unit, f"measured {name}") for name, unit in
+           zip(state_names, state_units, strict=True)]
+    outs = ([_out("E", "V", "voltage command")] if n_joints == 1 else
+            [_out(f"E[{j}]", "V", f"voltage command of joint {j}") for j in range(1, n_joints + 1)])
+    return tuple(refs + gains + sat + ins + outs)
+
+
+class ControllerComponent(Component):
+    """State-feedback regulator E = G (x - x_ref) for the single beam (1 x 8 gain)."""
+
+    model_name = "Controller"
+    description = ("State-feedback regulator E = G (x - x_ref), paper sign (G = -K_LQR), for the "
+                   "single beam; every gain element is a tunable parameter (slewgear).")
+    _struct = SingleBeam(BeamParams())
+    state_names = _struct.state_names
+    n_joints = 1
+    ports = _controller_ports(_struct.state_names, _struct.state_units, paper.TABLE2B_G, 1)
+    feedthrough = {"E": tuple(_struct.state_names)}
+    _outputs = ("E",)
+    _refs = ("theta_ref",)
+
+    def _build(self):
+        for name in self._refs + ("E_max",):
+            if not np.isfinite(self.values[name]):
+                raise ParameterError(name, "a finite value", self.values[name])
+        if self.values["E_max"] < 0:
+            raise ParameterError("E_max", "a limit >= 0 (0 means none)", self.values["E_max"])
+        ns = len(self.state_names)
+        self._gain_names = [[f"G[{i},{k}]" for k in range(1, ns + 1)]
+                            for i in range(1, self.n_joints + 1)]
+        return []
+
+    def _update_outputs(self):
+        v = self.values
+        G = np.array([[v[n] for n in row] for row in self._gain_names])
+        x = np.array([v[n] for n in self.state_names])
+        ref = np.zeros_like(x)
+        ref[: self.n_joints] = [v[n] for n in self._refs]
+        limit = v["E_max"] if v["E_max"] > 0 else None
+        for name, e in zip(self._outputs, regulator_command(G, x, ref, limit), strict=True):
+            v[name] = float(e)
+
+    def set(self, name, value):
+        """Set a value; gains and set-points are tunable, so outputs follow them too."""
+        super().set(name, value)
+        if self.port(name).causality == "parameter":
+            self._dirty = True
+
+
+class ArticulatedControllerComponent(ControllerComponent):
+    """State-feedback regulator for the articulated two beams (2 x 12 gain)."""
+
+    model_name = "ArticulatedController"
+    description = ("State-feedback regulator E = G (x - x_ref), paper sign, for the articulated "
+                   "two-beam structure (2 x 12 gain, all elements tunable) (slewgear).")
+    _struct = ArticulatedBeams(BeamParams(n_modes=2))
+    state_names = _struct.state_names
+    n_joints = 2
+    ports = _controller_ports(_struct.state_names, _struct.state_units, paper.TABLE5B_G, 2)
+    feedthrough = {"E[1]": tuple(_struct.state_names), "E[2]": tuple(_struct.state_names)}
+    _outputs = ("E[1]", "E[2]")
+    _refs = ("theta_ref[1]", "theta_ref[2]")
+
+
+def ports_markdown(component) -> str:
+    """The port table of a component as Markdown (used for ``docs/fmus.md``)."""
+    rows = ["| name | causality | variability | unit | start | meaning |",
+            "|---|---|---|---|---|---|"]
+    for p in component.ports:
+        start = "" if p.causality == "output" else f"{p.start:.6g}"
+        rows.append(f"| `{p.name}` | {p.causality} | {p.variability} | {p.unit} | {start} | "
+                    f"{p.description} |")
+    return "\n".join(rows)
+
+
+COMPONENTS = {c.model_name: c for c in (MotorGearComponent, FlexBeamComponent,
+                                         ArticulatedBeamComponent, ControllerComponent,
+                                         ArticulatedControllerComponent)}
+"""Component classes by model name (the FMU model identifiers)."""
