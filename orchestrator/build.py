@@ -8,7 +8,8 @@ completed, and the archive rewritten deterministically:
 
 * ``<Outputs>`` get ``dependencies`` from each component's feedthrough table (the beams declare
   none, so a master can order Gauss-Seidel sweeps from the model structure);
-* ``<UnitDefinitions>`` and a ``unit`` on every Real variable (pythonfmu has no unit attribute);
+* ``<UnitDefinitions>`` and a ``unit`` on every Real variable (pythonfmu has no unit attribute),
+  and ``min`` / ``max`` where a port declares its range;
 * the GUID becomes a hash of the archive's content and ``generationDateAndTime`` a fixed date
   (``SOURCE_DATE_EPOCH`` if set), and zip entries are sorted with fixed timestamps, so the same
   sources always give byte-identical FMUs.
@@ -34,7 +35,8 @@ from pathlib import Path
 import slewgear
 from slewgear.components import COMPONENTS
 
-__all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "default_build_dir", "main"]
+__all__ = ["FmuSpec", "FMUS", "BuildError", "build_fmu", "build_all", "ensure_built",
+           "default_build_dir", "main"]
 
 REPO = Path(__file__).resolve().parents[1]
 FMU_SOURCES = REPO / "fmus"
@@ -143,6 +145,36 @@ def inline_glue(facade: str) -> str:
     return facade.replace(_GLUE_IMPORT, "\n" + GLUE.read_text() + "\n")
 
 
+def _sources_mtime() -> float:
+    physics = Path(slewgear.__file__).resolve().parent
+    files = [*physics.glob("*.py"), *FMU_SOURCES.rglob("*.py"), Path(__file__)]
+    return max(f.stat().st_mtime for f in files)
+
+
+def ensure_built(model: str, out_dir: Path | None = None) -> Path:
+    """Path of a built-in FMU, building it first if it is missing or older than its sources.
+
+    Parameters
+    ----------
+    model : str
+        Model identifier, one of :data:`FMUS`.
+    out_dir : Path, optional
+        Build directory (default :func:`default_build_dir`).
+
+    Raises
+    ------
+    KeyError
+        If ``model`` is not a built-in FMU.
+    """
+    specs = {s.model: s for s in FMUS}
+    spec = specs[model]
+    out_dir = Path(out_dir) if out_dir is not None else default_build_dir()
+    path = out_dir / spec.filename
+    if not path.exists() or path.stat().st_mtime < _sources_mtime():
+        build_fmu(spec, out_dir)
+    return path
+
+
 def build_all(out_dir: Path | None = None, models=None) -> list[Path]:
     """Build every FMU (or those named in ``models``) into ``out_dir``.
 
@@ -196,12 +228,16 @@ def _complete_model_description(xml: bytes, component, content_hash: str) -> byt
     for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
         name = sv.get("name")
         index[name] = i
-        real = sv.find("Real")
-        unit = ports[name].unit
-        if real is not None and unit != "1":
-            real.set("unit", unit)
-            if unit not in units:
-                units.append(unit)
+        port = ports[name]
+        typed = sv.find("Real") if sv.find("Real") is not None else sv.find("Integer")
+        if sv.find("Real") is not None and port.unit != "1":
+            typed.set("unit", port.unit)
+            if port.unit not in units:
+                units.append(port.unit)
+        for attr in ("min", "max"):
+            bound = getattr(port, attr)
+            if bound is not None and typed is not None:
+                typed.set(attr, f"{bound:.16g}" if port.type == "Real" else str(int(bound)))
     if units:
         defs = ET.Element("UnitDefinitions")
         for unit in units:

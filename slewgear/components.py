@@ -68,6 +68,9 @@ class Port:
         FMI type.
     variability : {"fixed", "tunable", "continuous"}
         FMI variability ("continuous" for inputs and outputs).
+    min, max : float or int, optional
+        Admissible range (inclusive), written into the FMU; the component may refuse more
+        (e.g. a value of exactly 0 where the range says >= 0 but the model needs > 0).
     """
 
     name: str
@@ -77,6 +80,8 @@ class Port:
     start: float | int = 0.0
     type: str = "Real"
     variability: str = "continuous"
+    min: float | int | None = None
+    max: float | int | None = None
 
     @property
     def fmi_description(self) -> str:
@@ -84,9 +89,9 @@ class Port:
         return f"{self.description} [{self.unit}]"
 
 
-def _par(name, unit, desc, start, *, tunable=False, integer=False):
+def _par(name, unit, desc, start, *, tunable=False, integer=False, lo=None, hi=None):
     return Port(name, "parameter", unit, desc, start, "Integer" if integer else "Real",
-                "tunable" if tunable else "fixed")
+                "tunable" if tunable else "fixed", lo, hi)
 
 
 def _in(name, unit, desc, start=0.0):
@@ -231,20 +236,22 @@ class MotorGearComponent(Component):
                    "Outputs the drive torque b*E - c*theta_dot and the reflected rotor inertia; "
                    "the structure adds the inertia to its joint.")
     ports = (
-        _par("Kt", "N.m/A", "motor torque constant K_t", _M.Kt),
-        _par("Kb", "V.s/rad", "back-emf constant K_b (0 for the ideal drive)", _M.Kb),
-        _par("Ra", "Ohm", "armature resistance R_a", _M.Ra),
-        _par("Im", "kg.m2", "rotor inertia I_m (0 for the ideal drive)", _M.Im),
-        _par("Cv", "N.m.s/rad", "viscous drag at the motor shaft C_v", _M.Cv),
-        _par("Np", "1", "step-down box output/input speed ratio N_p; 0 means Kt/Ra (pinned)", 0.0),
+        _par("Kt", "N.m/A", "motor torque constant K_t", _M.Kt, lo=0.0),
+        _par("Kb", "V.s/rad", "back-emf constant K_b (0 for the ideal drive)", _M.Kb, lo=0.0),
+        _par("Ra", "Ohm", "armature resistance R_a", _M.Ra, lo=0.0),
+        _par("Im", "kg.m2", "rotor inertia I_m (0 for the ideal drive)", _M.Im, lo=0.0),
+        _par("Cv", "N.m.s/rad", "viscous drag at the motor shaft C_v", _M.Cv, lo=0.0),
+        _par("Np", "1", "step-down box output/input speed ratio N_p; 0 means Kt/Ra (pinned)", 0.0,
+             lo=0.0),
         _par("gear_law", "1", "gear-ratio law: 0 circular 1:1, 1 hyperbolic c2/(c1 + theta2)", 0,
-             integer=True),
+             integer=True, lo=0, hi=1),
         _par("c1", "rad", "hyperbolic law offset c1", 0.153083),
         _par("c2", "rad", "hyperbolic law scale c2", 1.81478),
-        _par("C", "m", "centre distance of the cylinders", DEFAULT_CENTRE_DISTANCE),
+        _par("C", "m", "centre distance of the cylinders", DEFAULT_CENTRE_DISTANCE, lo=0.0),
         _par("min_ratio", "1", "smallest admissible gear ratio over the slew range",
-             DEFAULT_MIN_RATIO),
-        _par("theta_max", "rad", "end of the slew range of the driven cylinder", SLEW_RANGE),
+             DEFAULT_MIN_RATIO, lo=0.0),
+        _par("theta_max", "rad", "end of the slew range of the driven cylinder", SLEW_RANGE,
+             lo=0.0, hi=2 * np.pi),
         _in("E", "V", "armature voltage command"),
         _in("theta", "rad", "joint (driven cylinder) angle"),
         _in("theta_dot", "rad/s", "joint rate"),
@@ -306,12 +313,12 @@ def _beam_params(v, n_modes, stations):
 
 def _beam_property_ports():
     return (
-        _par("L", "m", "beam length", _B.length),
-        _par("EI", "N.m2", "flexural rigidity", _B.EI),
-        _par("rho", "kg/m", "mass per unit length", _B.rho),
-        _par("h", "m", "half thickness (strain gauges)", _B.half_thickness),
-        _par("hub_inertia", "kg.m2", "rigid hub inertia at each joint", _B.hub_inertia),
-        _par("max_step", "s", _MAX_STEP_DOC, 1e-3),
+        _par("L", "m", "beam length", _B.length, lo=0.0),
+        _par("EI", "N.m2", "flexural rigidity", _B.EI, lo=0.0),
+        _par("rho", "kg/m", "mass per unit length", _B.rho, lo=0.0),
+        _par("h", "m", "half thickness (strain gauges)", _B.half_thickness, lo=0.0),
+        _par("hub_inertia", "kg.m2", "rigid hub inertia at each joint", _B.hub_inertia, lo=0.0),
+        _par("max_step", "s", _MAX_STEP_DOC, 1e-3, lo=0.0),
     )
 
 
@@ -344,9 +351,9 @@ class FlexBeamComponent(_BeamBase):
     ports = (
         *_beam_property_ports(),
         _par("n_modes", "1", "number of assumed modes used (1 to 3; unused outputs stay 0)", 3,
-             integer=True),
-        *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station as a fraction of L", s)
-          for g, s in enumerate(_B.gauge_stations, start=1)],
+             integer=True, lo=1, hi=3),
+        *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station as a fraction of L", s,
+               lo=0.0, hi=1.0) for g, s in enumerate(_B.gauge_stations, start=1)],
         _par("theta_start", "rad", "initial root angle", 0.0),
         _par("theta_dot_start", "rad/s", "initial root rate", 0.0),
         *[_par(f"q_start[{k}]", "m", f"initial modal coordinate {k}", 0.0) for k in range(1, 4)],
@@ -405,7 +412,7 @@ class ArticulatedBeamComponent(_BeamBase):
     ports = (
         *_beam_property_ports(),
         *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station on each beam, fraction of L",
-               s) for g, s in enumerate(_B.gauge_stations, start=1)],
+               s, lo=0.0, hi=1.0) for g, s in enumerate(_B.gauge_stations, start=1)],
         *[_par(f"theta_start[{j}]", "rad", f"initial angle of joint {j}", 0.0) for j in (1, 2)],
         *[_par(f"theta_dot_start[{j}]", "rad/s", f"initial rate of joint {j}", 0.0)
           for j in (1, 2)],
@@ -471,7 +478,8 @@ def _controller_ports(state_names, state_units, gain, n_joints):
                   tunable=True)
              for i in range(1, n_joints + 1)
              for k, (name, unit) in enumerate(zip(state_names, state_units, strict=True), 1)]
-    sat = [_par("E_max", "V", "symmetric command saturation; 0 means none", 0.0, tunable=True)]
+    sat = [_par("E_max", "V", "symmetric command saturation; 0 means none", 0.0, tunable=True,
+                lo=0.0)]
     ins = [_in(name, unit, f"measured {name}") for name, unit in
            zip(state_names, state_units, strict=True)]
     outs = ([_out("E", "V", "voltage command")] if n_joints == 1 else
@@ -538,12 +546,15 @@ class ArticulatedControllerComponent(ControllerComponent):
 
 def ports_markdown(component) -> str:
     """The port table of a component as Markdown (used for ``docs/fmus.md``)."""
-    rows = ["| name | causality | variability | unit | start | meaning |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| name | causality | variability | unit | start | range | meaning |",
+            "|---|---|---|---|---|---|---|"]
     for p in component.ports:
         start = "" if p.causality == "output" else f"{p.start:.6g}"
+        lo = "" if p.min is None else f"{p.min:.6g}"
+        hi = "" if p.max is None else f"{p.max:.6g}"
+        span = f"[{lo}, {hi}]" if (lo or hi) else ""
         rows.append(f"| `{p.name}` | {p.causality} | {p.variability} | {p.unit} | {start} | "
-                    f"{p.description} |")
+                    f"{span} | {p.description} |")
     return "\n".join(rows)
 
 
