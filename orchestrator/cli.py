@@ -26,7 +26,28 @@ def _build(argv: list[str]) -> int:
     return build_main(argv)
 
 
+def _run(argv: list[str]) -> int:
+    from .commands import run_main
+
+    return run_main(argv)
+
+
+def _reference(argv: list[str]) -> int:
+    from .commands import reference_main
+
+    return reference_main(argv)
+
+
+def _compare(argv: list[str]) -> int:
+    from .commands import compare_main
+
+    return compare_main(argv)
+
+
 _COMMANDS = {
+    "run": (_run, "co-simulate a scenario: results.csv, results.json, PNG plots"),
+    "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
+    "compare": (_compare, "co-simulation against the monolithic reference, per signal"),
     "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
     "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
                       "(see 'orchestrate cases --help')"),

@@ -498,11 +498,11 @@ class ControllerComponent(Component):
     n_joints = 1
     ports = _controller_ports(_struct.state_names, _struct.state_units, paper.TABLE2B_G, 1)
     feedthrough = {"E": tuple(_struct.state_names)}
-    _outputs = ("E",)
-    _refs = ("theta_ref",)
+    output_names = ("E",)
+    reference_names = ("theta_ref",)
 
     def _build(self):
-        for name in self._refs + ("E_max",):
+        for name in self.reference_names + ("E_max",):
             if not np.isfinite(self.values[name]):
                 raise ParameterError(name, "a finite value", self.values[name])
         if self.values["E_max"] < 0:
@@ -517,9 +517,9 @@ class ControllerComponent(Component):
         G = np.array([[v[n] for n in row] for row in self._gain_names])
         x = np.array([v[n] for n in self.state_names])
         ref = np.zeros_like(x)
-        ref[: self.n_joints] = [v[n] for n in self._refs]
+        ref[: self.n_joints] = [v[n] for n in self.reference_names]
         limit = v["E_max"] if v["E_max"] > 0 else None
-        for name, e in zip(self._outputs, regulator_command(G, x, ref, limit), strict=True):
+        for name, e in zip(self.output_names, regulator_command(G, x, ref, limit), strict=True):
             v[name] = float(e)
 
     def set(self, name, value):
@@ -540,8 +540,8 @@ class ArticulatedControllerComponent(ControllerComponent):
     n_joints = 2
     ports = _controller_ports(_struct.state_names, _struct.state_units, paper.TABLE5B_G, 2)
     feedthrough = {"E[1]": tuple(_struct.state_names), "E[2]": tuple(_struct.state_names)}
-    _outputs = ("E[1]", "E[2]")
-    _refs = ("theta_ref[1]", "theta_ref[2]")
+    output_names = ("E[1]", "E[2]")
+    reference_names = ("theta_ref[1]", "theta_ref[2]")
 
 
 def ports_markdown(component) -> str:

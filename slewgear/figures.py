@@ -73,7 +73,10 @@ def plot_gear(law: GearLaw, path: Path, title: str = "") -> Path:
 
 def _overlay(ax, results, name, scale=1.0):
     for case, (_, res) in results.items():
-        ax.plot(res.t, res.signal(name) * scale, **_STYLE[case])
+        key = next((k for k in _STYLE if case == k or str(case).endswith("_" + k)), None)
+        style = dict(_STYLE[key], label=f"{_STYLE[key]['label']} ({case})") if key and \
+            key != case else _STYLE.get(case, {"label": case})
+        ax.plot(res.t, res.signal(name) * scale, **style)
     ax.grid(True, alpha=0.3)
     ax.set_xlabel("time [s]")
 

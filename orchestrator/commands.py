@@ -1,0 +1,197 @@
+"""``orchestrate run``, ``orchestrate reference`` and ``orchestrate compare``.
+
+Each has its own small parser and returns an exit code: 0 success, 1 a run that failed or did
+not finish (partial results are written and marked incomplete), 2 bad input (one message per
+problem, nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .fmi import CoSimulationError
+from .results import atomic_write_text, write_csv, write_results
+
+__all__ = ["run_main", "reference_main", "compare_main"]
+
+
+def _load(path: str):
+    from .scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(path), None
+    except ScenarioError as exc:
+        return None, str(exc)
+
+
+def _cases(scenario, only: str | None):
+    """``[(case name or None, scenario with the case's overrides)]``."""
+    if not scenario.cases:
+        return [(None, scenario)]
+    names = [only] if only else list(scenario.cases)
+    return [(n, scenario.with_parameters(scenario.cases[n])) for n in names]
+
+
+def _progress(enabled: bool, total: int, desc: str):
+    if not enabled:
+        return None, None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="step", leave=False, mininterval=0.5)
+
+    def update(k, n):
+        bar.update(1)
+
+    return update, bar
+
+
+def _fmu_hashes(master) -> dict:
+    return {name: {"fmu": str(unit.path), "sha256": unit.sha256}
+            for name, unit in zip(master.names, master.units, strict=True)}
+
+
+def _common_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    p.add_argument("scenario", help="scenario JSON file (see docs/scenario.md)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: the scenario's output_dir)")
+    p.add_argument("--case", default=None, help="run only this case of the scenario's 'cases'")
+    return p
+
+
+def run_main(argv=None) -> int:
+    """``orchestrate run SCENARIO [--out DIR]``: co-simulate, write CSV + JSON + PNG."""
+    p = _common_parser(
+        "orchestrate run",
+        "Co-simulate a scenario with the fmpy-based master and write DIR/results.csv (column "
+        "'time', then 'instance.variable'), DIR/results.json (units, provenance, energy audit) "
+        "and PNG plots. A scenario with 'cases' writes DIR/<case>/results.* and one overlay "
+        "plot. Exit 0 on success, 1 if the run failed (partial results marked incomplete), 2 "
+        "for a bad scenario.")
+    p.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
+    p.add_argument("--progress", action="store_true", help="show a progress bar (tqdm)")
+    args = p.parse_args(argv)
+    scenario, problem = _load(args.scenario)
+    if problem:
+        print(problem, file=sys.stderr)
+        return 2
+    if args.case and args.case not in scenario.cases:
+        print(f"{args.scenario}: --case: expected one of {sorted(scenario.cases)} but found "
+              f"{args.case!r}", file=sys.stderr)
+        return 2
+    from .master import Master
+
+    out = Path(args.out) if args.out is not None else scenario.output_dir
+    runs, status = {}, 0
+    for case, sc in _cases(scenario, args.case):
+        try:
+            master = Master(sc)
+        except CoSimulationError as exc:
+            print(f"{args.scenario}: {exc}", file=sys.stderr)
+            return 2
+        update, bar = _progress(args.progress, sc.n_steps, case or sc.name)
+        result = master.run(progress=update)
+        if bar is not None:
+            bar.close()
+        target = out / case if case else out
+        paths = write_results(target, result, sc, result.units, _fmu_hashes(master),
+                              {"case": case})
+        runs[case or sc.name] = (result.t, result.data)
+        label = f"{sc.name}" + (f" [{case}]" if case else "")
+        if result.complete:
+            print(f"{label}: {result.stats['steps']} steps of {sc.coupling.step:g} s "
+                  f"({sc.coupling.algorithm}) in {result.stats['wall_time']:.2f} s -> "
+                  f"{paths['csv']}")
+        else:
+            print(f"error: {label}: {result.message}; results up to t = {result.t[-1]:.9g} s "
+                  f"written to {paths['csv']} and marked incomplete", file=sys.stderr)
+            status = 1
+    if not args.no_plot and runs:
+        from .plots import plot_results
+
+        for path in plot_results(out, runs, scenario):
+            print(f"plot {path}")
+    return status
+
+
+def reference_main(argv=None) -> int:
+    """``orchestrate reference SCENARIO [--out DIR]``: the monolithic reference as CSV."""
+    p = _common_parser(
+        "orchestrate reference",
+        "Integrate the scenario's closed loop with the monolithic reference model "
+        "(slewgear.reference, Radau at rtol 1e-9) on the scenario's communication grid and "
+        "write DIR/reference.csv and DIR/reference.json with the same column names as "
+        "'orchestrate run'.")
+    args = p.parse_args(argv)
+    scenario, problem = _load(args.scenario)
+    if problem:
+        print(problem, file=sys.stderr)
+        return 2
+    from .reference_run import reference_for
+
+    out = Path(args.out) if args.out is not None else scenario.output_dir
+    for case, sc in _cases(scenario, args.case):
+        try:
+            ref = reference_for(sc)
+        except CoSimulationError as exc:
+            print(f"{args.scenario}: {exc}", file=sys.stderr)
+            return 2
+        target = out / case if case else out
+        columns = {k: v for k, v in ref.data.items() if k in sc.outputs} or ref.data
+        write_csv(target / "reference.csv", ref.t, columns)
+        atomic_write_text(target / "reference.json", json.dumps(
+            {"status": ref.status, "message": ref.message, "wall_time": ref.wall_time,
+             "scenario": str(sc.source), "case": case, "model": "slewgear.reference (Radau)"},
+            indent=2) + "\n")
+        print(f"{sc.name}{f' [{case}]' if case else ''}: reference in {ref.wall_time:.2f} s "
+              f"-> {target / 'reference.csv'}")
+    return 0
+
+
+def compare_main(argv=None) -> int:
+    """``orchestrate compare SCENARIO``: co-simulation against the monolithic reference."""
+    p = _common_parser(
+        "orchestrate compare",
+        "Run the co-simulation and the monolithic reference of a scenario and report, per "
+        "recorded signal, the max and RMS error and the max error relative to the reference "
+        "peak; writes DIR/comparison.json. Exit 1 if any signal is off by more than "
+        "--tolerance of its peak.")
+    p.add_argument("--tolerance", type=float, default=0.01,
+                   help="allowed max error relative to each signal's peak (default 0.01)")
+    args = p.parse_args(argv)
+    scenario, problem = _load(args.scenario)
+    if problem:
+        print(problem, file=sys.stderr)
+        return 2
+    from .master import Master
+    from .reference_run import compare, reference_for
+
+    out = Path(args.out) if args.out is not None else scenario.output_dir
+    status, report = 0, {}
+    for case, sc in _cases(scenario, args.case):
+        try:
+            result = Master(sc).run()
+            ref = reference_for(sc)
+        except CoSimulationError as exc:
+            print(f"{args.scenario}: {exc}", file=sys.stderr)
+            return 2
+        if not result.complete:
+            print(f"error: {sc.name}: {result.message}", file=sys.stderr)
+            status = 1
+        table = compare(result.t, result.data, ref.t, ref.data)
+        report[case or sc.name] = table
+        print(f"\n{sc.name}{f' [{case}]' if case else ''}: {sc.coupling.algorithm}, "
+              f"H = {sc.coupling.step:g} s")
+        print(f"{'signal':28s} {'max error':>12s} {'RMS error':>12s} {'peak':>12s} "
+              f"{'max/peak':>9s}")
+        for name, row in table.items():
+            flag = "" if row["max_error_rel_peak"] <= args.tolerance else "  > tolerance"
+            if flag:
+                status = max(status, 1)
+            print(f"{name:28s} {row['max_error']:12.4g} {row['rms_error']:12.4g} "
+                  f"{row['peak']:12.4g} {row['max_error_rel_peak']:9.2%}{flag}")
+    atomic_write_text(out / "comparison.json", json.dumps(report, indent=2) + "\n")
+    return status

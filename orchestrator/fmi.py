@@ -1,0 +1,239 @@
+"""The one checked path for every FMI call the master makes (on fmpy's FMU2Slave).
+
+:class:`FmuUnit` is an FMU file, read and extracted once per process; :class:`Slave` is one
+instance of it. Every call goes through :meth:`Slave.call`, which turns a failing status into
+:class:`FMIStatusError` naming the instance, the function, the simulation time and the status,
+and records what state the instance is left in so that clean-up never calls into an instance
+that may not be called any more (FMI 2.0: nothing after fmi2Fatal; only reset or free after
+fmi2Error).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    calloc,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    free,
+)
+
+__all__ = ["CoSimulationError", "FMIStatusError", "FmuUnit", "Slave", "Variable", "STATUS"]
+
+STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
+
+
+class CoSimulationError(RuntimeError):
+    """A co-simulation that cannot go on; the message says where and why."""
+
+
+class FMIStatusError(CoSimulationError):
+    """An FMI function returned a status worse than fmi2Warning.
+
+    Attributes
+    ----------
+    instance : str
+        Instance name.
+    function : str
+        FMI function, e.g. ``fmi2DoStep``.
+    time : float or None
+        Simulation time of the call [s].
+    status : int
+        FMI status (2 discard, 3 error, 4 fatal).
+    detail : str
+        Error-level messages the instance logged in that call.
+    """
+
+    def __init__(self, instance, function, time, status, detail=""):
+        self.instance, self.function, self.time, self.status = instance, function, time, status
+        self.detail = detail
+        at = "" if time is None else f" at t = {time:.9g} s"
+        text = f"instance {instance!r}: {function} returned {STATUS.get(status, status)}{at}"
+        super().__init__(text + (f": {detail}" if detail else ""))
+
+
+@dataclass(frozen=True)
+class Variable:
+    """A model variable as the master needs it."""
+
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str
+    unit: str
+    description: str
+
+
+class FmuUnit:
+    """An FMU file: model description, extracted once, variables by name.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.fmu`` file.
+    """
+
+    _cache: dict[str, FmuUnit] = {}
+
+    def __init__(self, path: Path):
+        self.path = Path(path).resolve()
+        self.md = read_model_description(str(self.path))
+        if self.md.coSimulation is None:
+            raise CoSimulationError(f"{self.path}: not a co-simulation FMU")
+        self.unzipdir = extract(str(self.path))
+        self.sha256 = hashlib.sha256(self.path.read_bytes()).hexdigest()
+        self.variables = {}
+        for v in self.md.modelVariables:
+            unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None) or ""
+            self.variables[v.name] = Variable(v.name, v.valueReference, v.type, v.causality,
+                                              v.variability, unit, v.description or "")
+        # outputs -> names of the inputs they depend on (None: not declared = all inputs)
+        self.dependencies = {}
+        for u in self.md.outputs:
+            deps = u.dependencies
+            self.dependencies[u.variable.name] = (None if deps is None
+                                                  else [d.name for d in deps])
+
+    @classmethod
+    def load(cls, path) -> FmuUnit:
+        """The unit of ``path``, extracted at most once per process."""
+        key = str(Path(path).resolve())
+        if key not in cls._cache:
+            cls._cache[key] = cls(Path(key))
+        return cls._cache[key]
+
+    @property
+    def model_identifier(self) -> str:
+        """The co-simulation model identifier."""
+        return self.md.coSimulation.modelIdentifier
+
+    @property
+    def can_rollback(self) -> bool:
+        """True when the FMU declares canGetAndSetFMUstate."""
+        return bool(self.md.coSimulation.canGetAndSetFMUstate)
+
+    @property
+    def has_feedthrough(self) -> bool:
+        """True when any output depends directly on an input (or dependencies are undeclared)."""
+        return any(d is None or len(d) > 0 for d in self.dependencies.values())
+
+    def variable(self, name: str) -> Variable:
+        """A variable by name; :class:`CoSimulationError` if there is none."""
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise CoSimulationError(f"{self.path.name} has no variable {name!r}") from None
+
+
+class Slave:
+    """One FMU instance; every FMI call is checked.
+
+    Parameters
+    ----------
+    unit : FmuUnit
+        The FMU.
+    name : str
+        Instance name.
+    """
+
+    def __init__(self, unit: FmuUnit, name: str):
+        self.unit, self.name = unit, name
+        self.messages: list[tuple[int, str]] = []
+        self.time: float | None = None
+        self.state = "new"  # new, instantiated, initializing, stepping, discarded, error, fatal
+        self._mark = 0
+
+        def logger(env, instance, status, category, message):
+            self.messages.append((int(status), message.decode(errors="replace")))
+
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu = FMU2Slave(guid=unit.md.guid, unzipDirectory=unit.unzipdir,
+                             modelIdentifier=unit.model_identifier, instanceName=name)
+        try:
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception as exc:  # fmpy raises a bare Exception for a NULL instance
+            raise CoSimulationError(f"instance {name!r}: fmi2Instantiate failed "
+                                    f"({unit.path.name}): {exc}{self._errors_since(0)}") from None
+        self.state = "instantiated"
+
+    def _errors_since(self, mark: int) -> str:
+        errs = [m for s, m in self.messages[mark:] if s >= 2]
+        return ("; " + " | ".join(errs)) if errs else ""
+
+    def call(self, function: str, *args, **kwargs):
+        """Call ``self.fmu.<function>`` and check its status.
+
+        Raises
+        ------
+        FMIStatusError
+            For discard, error or fatal; the instance's state is updated first.
+        """
+        mark = len(self.messages)
+        try:
+            return getattr(self.fmu, function)(*args, **kwargs)
+        except FMICallException as exc:
+            status = int(exc.status)
+            self.state = {2: "discarded", 3: "error"}.get(status, "fatal")
+            detail = " | ".join(m for s, m in self.messages[mark:] if s >= 2)
+            raise FMIStatusError(self.name, "fmi2" + function[0].upper() + function[1:],
+                                 self.time, status, detail) from None
+
+    def errors_logged_since(self, mark: int) -> list[str]:
+        """Messages of status error or worse logged since ``mark`` (an index into messages)."""
+        return [m for s, m in self.messages[mark:] if s >= 3]
+
+    def get(self, variables) -> list:
+        """Values of ``variables`` (a list of :class:`Variable` of one type)."""
+        if not variables:
+            return []
+        vrs = [v.vr for v in variables]
+        kind = variables[0].type
+        if kind == "Real":
+            return self.call("getReal", vrs)
+        if kind in ("Integer", "Enumeration"):
+            return self.call("getInteger", vrs)
+        if kind == "Boolean":
+            return self.call("getBoolean", vrs)
+        return self.call("getString", vrs)
+
+    def set(self, variables, values) -> None:
+        """Set ``variables`` (of one type) to ``values``."""
+        if not variables:
+            return
+        vrs = [v.vr for v in variables]
+        kind = variables[0].type
+        if kind == "Real":
+            self.call("setReal", vrs, [float(x) for x in values])
+        elif kind in ("Integer", "Enumeration"):
+            self.call("setInteger", vrs, [int(x) for x in values])
+        elif kind == "Boolean":
+            self.call("setBoolean", vrs, [bool(x) for x in values])
+        else:
+            self.call("setString", vrs, [str(x) for x in values])
+
+    def close(self) -> None:
+        """Terminate and free as the instance's state allows; never raises."""
+        try:
+            if self.state in ("initializing", "stepping", "discarded"):
+                try:
+                    self.fmu.terminate()
+                except Exception:  # noqa: BLE001 - clean-up goes on regardless
+                    pass
+            if self.state != "fatal":
+                self.fmu.freeInstance()
+        except Exception:  # noqa: BLE001
+            pass
+        finally:
+            self.state = "closed"
