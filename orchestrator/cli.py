@@ -11,7 +11,7 @@ import sys
 
 from slewgear import __version__
 
-__all__ = ["main"]
+__all__ = ["main", "entry"]
 
 
 def _cases(argv: list[str]) -> int:
@@ -44,10 +44,17 @@ def _compare(argv: list[str]) -> int:
     return compare_main(argv)
 
 
+def _convergence(argv: list[str]) -> int:
+    from .commands import convergence_main
+
+    return convergence_main(argv)
+
+
 _COMMANDS = {
     "run": (_run, "co-simulate a scenario: results.csv, results.json, PNG plots"),
     "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
     "compare": (_compare, "co-simulation against the monolithic reference, per signal"),
+    "convergence": (_convergence, "error against the reference as the step is halved"),
     "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
     "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
                       "(see 'orchestrate cases --help')"),
@@ -88,5 +95,22 @@ def main(argv=None) -> int:
         return int(exc.code or 0)
 
 
+def entry() -> None:
+    """Console-script entry point: run :func:`main`, flush, and leave with ``os._exit``.
+
+    pythonfmu 0.7 FMUs that logged messages can corrupt the C heap when the interpreter shuts
+    down (glibc aborts with "corrupted double-linked list" after all output is written; seen
+    intermittently, as in pythonfmu's own export library). Skipping interpreter finalisation
+    once every file is closed and every stream flushed avoids turning a finished, successful
+    run into exit code 134.
+    """
+    import os
+
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

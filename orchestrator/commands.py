@@ -12,10 +12,12 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .fmi import CoSimulationError
 from .results import atomic_write_text, write_csv, write_results
 
-__all__ = ["run_main", "reference_main", "compare_main"]
+__all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
 
 
 def _load(path: str):
@@ -195,3 +197,61 @@ def compare_main(argv=None) -> int:
                   f"{row['peak']:12.4g} {row['max_error_rel_peak']:9.2%}{flag}")
     atomic_write_text(out / "comparison.json", json.dumps(report, indent=2) + "\n")
     return status
+
+
+def convergence_main(argv=None) -> int:
+    """``orchestrate convergence SCENARIO``: error against the reference as H is halved."""
+    p = _common_parser(
+        "orchestrate convergence",
+        "Run the scenario at its communication step and at successive halvings of it (fixed "
+        "step, the scenario's algorithm or --algorithm), compare each run with the monolithic "
+        "reference and report the worst max error relative to the reference peak and the "
+        "observed order log2(e(H)/e(H/2)); writes DIR/convergence.json.")
+    p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel", "implicit"), default=None)
+    p.add_argument("--halvings", type=int, default=2, help="how many times to halve H")
+    p.add_argument("--stop", type=float, default=None, help="shorter horizon [s]")
+    args = p.parse_args(argv)
+    scenario, problem = _load(args.scenario)
+    if problem:
+        print(problem, file=sys.stderr)
+        return 2
+    from .master import Master
+    from .reference_run import compare, reference_for
+    from .scenario import parse_scenario
+
+    out = Path(args.out) if args.out is not None else scenario.output_dir
+    raw = json.loads(json.dumps(scenario.raw))
+    raw.pop("cases", None)
+    if args.stop is not None:
+        raw["experiment"]["stop"] = args.stop
+    raw["coupling"] = dict(raw.get("coupling", {}), adaptive=None)
+    if args.algorithm:
+        raw["coupling"]["algorithm"] = args.algorithm
+    rows = []
+    H = float(raw["experiment"]["step"])
+    for i in range(args.halvings + 1):
+        raw["experiment"]["step"] = H / 2**i
+        try:
+            sc = parse_scenario(raw, scenario.source)
+            result = Master(sc).run()
+            ref = reference_for(sc)
+        except CoSimulationError as exc:
+            print(f"{args.scenario}: {exc}", file=sys.stderr)
+            return 2
+        table = compare(result.t, result.data, ref.t, ref.data)
+        worst = max(table, key=lambda k: table[k]["max_error_rel_peak"])
+        rows.append({"step": sc.coupling.step, "status": result.status,
+                     "worst_signal": worst, "error": table[worst]["max_error_rel_peak"],
+                     "wall_time": result.stats["wall_time"]})
+    for a, b in zip(rows, rows[1:], strict=False):
+        b["order"] = (float(np.log2(a["error"] / b["error"]))
+                      if a["error"] > 0 and b["error"] > 0 else None)
+    print(f"{scenario.name}: {raw['coupling']['algorithm']}, fixed step")
+    print(f"{'H [s]':>10s} {'worst max/peak':>15s} {'order':>6s}  signal")
+    for r in rows:
+        order = f"{r['order']:.2f}" if r.get("order") is not None else "-"
+        print(f"{r['step']:10.3g} {r['error']:15.4%} {order:>6s}  {r['worst_signal']}")
+    atomic_write_text(out / "convergence.json", json.dumps(
+        {"scenario": str(scenario.source), "algorithm": raw["coupling"]["algorithm"],
+         "runs": rows}, indent=2) + "\n")
+    return 0

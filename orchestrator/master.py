@@ -124,6 +124,7 @@ class Master:
                     f"coupling {self.algorithm!r} needs get/set FMU state, which "
                     f"{', '.join(lacking)} do(es) not declare (canGetAndSetFMUstate)")
         self.order = self._gauss_seidel_order()
+        self._plan_batches()
         self.slaves: list[Slave] = []
         self.trace: list[dict] = []
         self.stats = {"steps": 0, "do_step_calls": 0, "rollbacks": 0, "jacobians": 0}
@@ -158,25 +159,57 @@ class Master:
         return first + order
 
     # -- value exchange ------------------------------------------------------------------------
-    def _outputs_of_links(self) -> np.ndarray:
-        return np.array([self.slaves[k.src].get([k.src_var])[0] for k in self.links], float)
+    def _plan_batches(self) -> None:
+        """Group value references so each exchange is one get/set call per instance and type."""
+        def groups(items):
+            # items: (instance, variable, position) -> {(instance, type): (vars, positions)}
+            out = {}
+            for inst, var, pos in items:
+                vars_, poss = out.setdefault((inst, var.type), ([], []))
+                vars_.append(var)
+                poss.append(pos)
+            return [(inst, vars_, np.array(poss)) for (inst, _), (vars_, poss) in out.items()]
 
-    def _set_inputs(self, values, only=None) -> None:
-        for link, v in zip(self.links, values, strict=True):
-            if only is None or link.dst == only:
-                self.slaves[link.dst].set([link.dst_var], [v])
+        self._src_groups = groups((k.src, k.src_var, n) for n, k in enumerate(self.links))
+        self._dst_groups = groups((k.dst, k.dst_var, n) for n, k in enumerate(self.links))
+        self._rec_groups = groups((i, v, n) for n, (i, v, _) in enumerate(self.recorded))
+        self._links_into = {}
+        for n, k in enumerate(self.links):
+            self._links_into.setdefault(k.dst, []).append(n)
+        self._pull_plan = {}
+        for dst, idx in self._links_into.items():
+            sub_links = [self.links[n] for n in idx]
+            self._pull_plan[dst] = (
+                groups((k.src, k.src_var, m) for m, k in enumerate(sub_links)),
+                groups((k.dst, k.dst_var, m) for m, k in enumerate(sub_links)), len(idx))
+
+    def _gather(self, plan, size) -> np.ndarray:
+        values = np.empty(size)
+        for inst, vars_, pos in plan:
+            values[pos] = self.slaves[inst].get(vars_)
+        return values
+
+    def _scatter(self, plan, values) -> None:
+        for inst, vars_, pos in plan:
+            self.slaves[inst].set(vars_, values[pos])
+
+    def _outputs_of_links(self) -> np.ndarray:
+        return self._gather(self._src_groups, len(self.links))
+
+    def _set_inputs(self, values) -> None:
+        self._scatter(self._dst_groups, np.asarray(values, dtype=float))
 
     def _pull_inputs(self, dst: int) -> None:
-        for link in self.links:
-            if link.dst == dst:
-                self.slaves[dst].set([link.dst_var], self.slaves[link.src].get([link.src_var]))
+        if dst in self._pull_plan:
+            src_plan, dst_plan, n = self._pull_plan[dst]
+            self._scatter(dst_plan, self._gather(src_plan, n))
 
     def _exchange_gauss_seidel(self) -> None:
         for i in self.order:
             self._pull_inputs(i)
 
     def _record(self) -> list[float]:
-        return [float(self.slaves[i].get([v])[0]) for i, v, _ in self.recorded]
+        return self._gather(self._rec_groups, len(self.recorded)).tolist()
 
     # -- life cycle ----------------------------------------------------------------------------
     def _instantiate_and_initialize(self) -> None:

@@ -94,6 +94,17 @@ class Structure:
         return np.concatenate(
             [x[n:], self.accelerations(x[:n], x[n:], joint_torque, joint_inertia)])
 
+    def held_input_derivatives(self, joint_torque, joint_inertia=None):
+        """Right-hand side ``f(t, x)`` for joint torques and inertias held constant.
+
+        What a co-simulation step integrates. The base class evaluates :meth:`derivatives`;
+        a structure whose mass matrix does not depend on the configuration overrides it with
+        a factorisation computed once per step.
+        """
+        tau = np.asarray(joint_torque, dtype=float)
+        J = None if joint_inertia is None else np.asarray(joint_inertia, dtype=float)
+        return lambda t, x: self.derivatives(t, x, tau, J)
+
     def energy(self, x, joint_inertia=None) -> float:
         """Mechanical energy ``xi_dot' M xi_dot / 2 + xi' K xi / 2`` [J]."""
         x = np.asarray(x, dtype=float)
@@ -171,6 +182,17 @@ class SingleBeam(Structure):
     def velocity_forces(self, xi, xi_dot) -> np.ndarray:
         """Zero: the single beam's equations are linear (Eq 10)."""
         return self._zero.copy()
+
+    def held_input_derivatives(self, joint_torque, joint_inertia=None):
+        """``f(t, x)`` with ``(M + diag(J))^-1`` computed once (M is constant here)."""
+        n = self.n_dof
+        Minv = np.linalg.inv(self.effective_mass_matrix(None, joint_inertia))
+        A = np.zeros((2 * n, 2 * n))
+        A[:n, n:] = np.eye(n)
+        A[n:, :n] = -Minv @ self.stiffness
+        b = np.zeros(2 * n)
+        b[n:] = Minv[:, : self.n_joints] @ np.asarray(joint_torque, dtype=float)
+        return lambda t, x: A @ x + b
 
     @cached_property
     def root_effective_inertia(self) -> float:

@@ -122,6 +122,7 @@ class Component:
         self.x = np.zeros(0)
         self.time = 0.0
         self.initialized = False
+        self._built_with = None
         self._dirty = True
 
     # -- values --------------------------------------------------------------------------
@@ -166,6 +167,7 @@ class Component:
         """
         self.x = np.zeros(0)  # the state comes from the start parameters
         warnings = self._build()
+        self._built_with = self._parameter_values()
         self.time = float(start_time)
         self.initialized = True
         self._update_outputs()
@@ -198,9 +200,13 @@ class Component:
         self.x = np.array(state["x"], dtype=float)
         self.time = float(state["time"])
         self.initialized = bool(state["initialized"])
-        if self.initialized:
-            self._build()  # rebuilds the model from the restored parameters, keeps x
+        if self.initialized and self._parameter_values() != self._built_with:
+            self._build()  # parameters differ: rebuild the model from them, keep x
+            self._built_with = self._parameter_values()
         self._dirty = True
+
+    def _parameter_values(self) -> tuple:
+        return tuple(self.values[p.name] for p in self.ports if p.causality == "parameter")
 
     # -- to implement ----------------------------------------------------------------------
     def _build(self) -> list[str]:
@@ -332,8 +338,7 @@ class _BeamBase(Component):
         tau = np.array([self.values[n] for n in self._tau_names])
         J = np.array([self.values[n] for n in self._J_names])
         n = substeps(h, self.values["max_step"])
-        s = self.structure
-        self.x = rk4(lambda tt, xx: s.derivatives(tt, xx, tau, J), t, self.x, h, n)
+        self.x = rk4(self.structure.held_input_derivatives(tau, J), t, self.x, h, n)
 
     def _check_common(self):
         self._positive("L", "EI", "rho", "h", "max_step")

@@ -1,6 +1,28 @@
 """Shared fixtures: the FMUs are built once per test session into a temporary directory."""
 
+import os
+import sys
+
 import pytest
+
+_EXIT = {}
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT["status"] = int(exitstatus)
+
+
+def pytest_unconfigure(config):
+    """Leave with ``os._exit`` once pytest has reported everything.
+
+    The test process loads pythonfmu FMUs; pythonfmu 0.7 can corrupt the C heap at interpreter
+    shutdown after an FMU logged messages (glibc "corrupted double-linked list", intermittent).
+    All output is written by now; skipping finalisation keeps pytest's own exit status.
+    """
+    if "status" in _EXIT and os.environ.get("SLEWGEAR_NORMAL_EXIT") != "1":
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT["status"])
 
 
 @pytest.fixture(scope="session")

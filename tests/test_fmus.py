@@ -223,7 +223,9 @@ _CHILD = textwrap.dedent("""
         s.fmu.doStep(k * 1e-3, 1e-3)
     out = s.outputs()
     s.close()
-    print(json.dumps({"out": out, "slewgear": sys.modules["slewgear"].__file__}))
+    print(json.dumps({"out": out, "slewgear": sys.modules["slewgear"].__file__}), flush=True)
+    import os
+    os._exit(0)  # see orchestrator.cli.entry: pythonfmu can corrupt the heap at shutdown
 """)
 
 
@@ -278,7 +280,9 @@ _BAD_GEAR = textwrap.dedent("""
     except FMICallException as exc:
         status = exc.status
     s.close()  # terminate + freeInstance must not crash
-    print(json.dumps({"status": status, "messages": s.messages}))
+    print(json.dumps({"status": status, "messages": s.messages}), flush=True)
+    import os
+    os._exit(0)  # see orchestrator.cli.entry: pythonfmu can corrupt the heap at shutdown
 """)
 
 

@@ -61,23 +61,27 @@ def test_shipped_scenario_with_its_coupling_matches_the_reference(tmp_path, buil
     assert err < 0.01, f"{signal}: {err:.3%}"
 
 
-def test_jacobi_converges_at_first_order(tmp_path, built_fmus):
+def test_jacobi_converges_at_first_order(tmp_path, built_fmus, monkeypatch):
     """Explicit Jacobi with zero-order hold, in its stable range (DC-motor drive, which the
-    reflected rotor inertia makes far less stiff): error halves with the step."""
-    errors = []
-    for H in (2e-3, 1e-3, 5e-4):
-        raw = json.loads(variant(tmp_path, "single_beam_circular", experiment__stop=1.0,
-                                 experiment__step=H).read_text())
-        raw["coupling"] = {"algorithm": "jacobi"}
-        raw["instances"]["drive"]["parameters"] = {"gear_law": 0}  # Table 1a motor
-        path = tmp_path / f"jacobi_{H}.json"
-        path.write_text(json.dumps(raw))
-        sc = load_scenario(path, resolve_fmu=built_fmus.__getitem__)
-        result = Master(sc).run()
-        assert result.complete
-        errors.append(worst_error(sc, result)[1])
-    orders = [np.log2(errors[i] / errors[i + 1]) for i in range(2)]
-    assert all(0.8 <= p <= 1.2 for p in orders), (errors, orders)
+    reflected rotor inertia makes far less stiff): ``orchestrate convergence`` halves H twice
+    and reports the observed order, which must be 1 (0.8 to 1.2)."""
+    import orchestrator.build
+
+    monkeypatch.setattr(orchestrator.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    raw = json.loads(variant(tmp_path, "single_beam_circular", experiment__stop=1.0,
+                             experiment__step=2e-3).read_text())
+    raw["instances"]["drive"]["parameters"] = {"gear_law": 0}  # Table 1a motor
+    raw["coupling"]["adaptive"] = None
+    path = tmp_path / "jacobi.json"
+    path.write_text(json.dumps(raw))
+    out = tmp_path / "conv"
+    assert main(["convergence", str(path), "--algorithm", "jacobi", "--out", str(out)]) == 0
+    report = json.loads((out / "convergence.json").read_text())
+    runs = report["runs"]
+    assert [r["step"] for r in runs] == [2e-3, 1e-3, 5e-4]
+    orders = [r["order"] for r in runs[1:]]
+    assert all(0.8 <= p <= 1.2 for p in orders), runs
 
 
 def test_implicit_is_stable_ten_times_beyond_the_explicit_limit(tmp_path, built_fmus):

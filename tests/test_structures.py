@@ -95,3 +95,15 @@ def test_tip_deflection_sign_and_strains():
     tips = two.tip_deflections(np.r_[0, 0, 0.01, 0, -0.02, 0])
     np.testing.assert_allclose(tips, [-0.02, 0.04])
     assert two.strains(np.zeros(6)).shape == (6,)
+
+
+def test_held_input_derivatives_equal_the_general_ones():
+    rng = np.random.default_rng(3)
+    for s in (SingleBeam(BeamParams(hub_inertia=0.01)), ArticulatedBeams()):
+        tau = rng.normal(size=s.n_joints)
+        J = np.abs(rng.normal(size=s.n_joints)) * 1e-3
+        f = s.held_input_derivatives(tau, J)
+        for _ in range(5):
+            x = rng.normal(size=s.n_states) * 0.1
+            np.testing.assert_allclose(f(0.0, x), s.derivatives(0.0, x, tau, J), rtol=1e-10,
+                                       atol=1e-10)
