@@ -50,11 +50,18 @@ def _convergence(argv: list[str]) -> int:
     return convergence_main(argv)
 
 
+def _export_ssp(argv: list[str]) -> int:
+    from .ssp import main as ssp_main
+
+    return ssp_main(argv)
+
+
 _COMMANDS = {
     "run": (_run, "co-simulate a scenario: results.csv, results.json, PNG plots"),
     "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
     "compare": (_compare, "co-simulation against the monolithic reference, per signal"),
     "convergence": (_convergence, "error against the reference as the step is halved"),
+    "export-ssp": (_export_ssp, "export a scenario as an SSP 1.0 package (FMUs inside)"),
     "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
     "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
                       "(see 'orchestrate cases --help')"),

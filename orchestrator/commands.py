@@ -21,9 +21,18 @@ __all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
 
 
 def _load(path: str):
-    from .scenario import ScenarioError, load_scenario
+    """Load a scenario JSON file or an SSP package written by ``export-ssp``."""
+    from .scenario import ScenarioError, load_scenario, parse_scenario
 
     try:
+        if str(path).lower().endswith(".ssp"):
+            from .ssp import ssp_to_raw
+
+            try:
+                raw, _ = ssp_to_raw(Path(path))
+            except ValueError as exc:
+                return None, str(exc)
+            return parse_scenario(raw, Path(path)), None
         return load_scenario(path), None
     except ScenarioError as exc:
         return None, str(exc)
