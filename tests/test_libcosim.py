@@ -55,3 +55,20 @@ def test_libcosim_loads_and_steps_beam_and_drive(built_fmus):
         drive.step(k * H, H)
     assert theta > 0.01
     assert np.isclose(theta, beam.get("theta"), rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("model", ["MotorGear", "FlexBeam", "ArticulatedBeam", "Controller",
+                                   "ArticulatedController"])
+def test_every_fmu_loads_and_steps_in_libcosim(built_fmus, model):
+    """Conformance with a third-party importer: each FMU alone, default start values."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_step_size(step_size=int(1e-3 * NS))
+    slave = CosimLocalSlave(fmu_path=str(built_fmus[model]), instance_name="x")
+    assert slave.ptr()
+    ex.add_local_slave(slave)
+    assert ex.step(step_count=10)
+    assert ex.status().current_time == 10 * int(1e-3 * NS)
