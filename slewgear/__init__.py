@@ -15,7 +15,15 @@ from .articulated import ArticulatedBeams
 from .beam import SingleBeam, Structure
 from .closed_loop import ClosedLoop, seed_loop
 from .drive import DriveOutput, delivered_torque, drive_output
-from .gears import CircularGear, GearLaw, HyperbolicGear, TabulatedGear, convexity, pitch_curves
+from .gears import (
+                    CallableGear,
+                    CircularGear,
+                    GearLaw,
+                    HyperbolicGear,
+                    TabulatedGear,
+                    convexity,
+                    pitch_curves,
+)
 from .modes import ModalBasis, clamped_free_roots
 from .params import BeamParams, MotorParams, ParameterError
 from .regulator import LQRResult, design_gain, lqr, regulator_command
@@ -23,7 +31,8 @@ from .regulator import LQRResult, design_gain, lqr, regulator_command
 __version__ = "0.1.0"
 
 __all__ = [
-    "ArticulatedBeams", "BeamParams", "CircularGear", "ClosedLoop", "DriveOutput", "GearLaw",
+    "ArticulatedBeams", "BeamParams", "CallableGear", "CircularGear", "ClosedLoop",
+    "DriveOutput", "GearLaw",
     "HyperbolicGear", "LQRResult", "ModalBasis", "MotorParams", "ParameterError", "SingleBeam",
     "Structure", "TabulatedGear", "clamped_free_roots", "convexity", "delivered_torque",
     "design_gain", "drive_output", "lqr", "pitch_curves", "regulator_command", "seed_loop",

@@ -12,9 +12,10 @@ the nearest end and its derivative is zero (pinned). From the law follow, with c
 * their convexity, judged by the sign of the polar curvature numerator
   ``r**2 + 2 r'**2 - r r''`` along each curve (see :func:`convexity`).
 
-Three laws are provided: :class:`CircularGear` (1:1), :class:`HyperbolicGear` (the seed's
-``c2/(c1 + theta2)``, closed-form input angle) and :class:`TabulatedGear` (any law given by points,
-cubic-spline interpolated, input angle by quadrature).
+Four laws are provided: :class:`CircularGear` (1:1), :class:`HyperbolicGear` (the seed's
+``c2/(c1 + theta2)``, closed-form input angle), :class:`TabulatedGear` (any law given by points,
+cubic-spline interpolated) and :class:`CallableGear` (any law given as a function); the last two
+get the input angle by quadrature.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ __all__ = [
     "CircularGear",
     "HyperbolicGear",
     "TabulatedGear",
+    "CallableGear",
     "ConvexityReport",
     "CurveConvexity",
     "convexity",
@@ -361,6 +363,87 @@ class TabulatedGear(GearLaw):
 
     def __repr__(self):
         return f"TabulatedGear({self.points[1].size} points, C={self.centre_distance!r})"
+
+
+class CallableGear(GearLaw):
+    """Any gear law given as a function ``ratio(theta2)`` (vectorised over numpy arrays).
+
+    Derivatives come from ``derivative`` / ``second_derivative`` when given, else from
+    second-order finite differences (step ``1e-5 * theta_max`` for the first, ``1e-4 *
+    theta_max`` for the second derivative; one-sided at the ends of the range); the input angle
+    by quadrature.
+
+    Parameters
+    ----------
+    ratio : callable
+        ``N_g(theta2)`` on ``[0, theta_max]`` [1].
+    derivative, second_derivative : callable, optional
+        ``dN_g/dtheta2`` [1/rad] and ``d2N_g/dtheta2**2`` [1/rad**2].
+    centre_distance, theta_max, min_ratio
+        See :class:`GearLaw`.
+    name : str
+        Shown in messages and ``repr``.
+
+    Examples
+    --------
+    >>> g = CallableGear(lambda t: 1.81478 / (0.153083 + t))
+    >>> round(float(g.input_angle(1.0)), 6) == round(float(HyperbolicGear(0.153083,
+    ...     1.81478).input_angle(1.0)), 6)
+    True
+    """
+
+    def __init__(self, ratio, derivative=None, second_derivative=None,
+                 centre_distance=DEFAULT_CENTRE_DISTANCE, theta_max=SLEW_RANGE,
+                 min_ratio=DEFAULT_MIN_RATIO, name="ratio"):
+        super().__init__(centre_distance, theta_max, min_ratio)
+        if not callable(ratio):
+            raise ParameterError(name, "a callable ratio(theta2)", ratio)
+        self._f, self._df, self._d2f, self.name = ratio, derivative, second_derivative, name
+        self.validate()
+
+    def _ratio(self, theta):
+        return np.asarray(self._f(np.asarray(theta, dtype=float)), dtype=float)[()]
+
+    def _diff(self, theta, h, order):
+        """Second-order finite differences, central inside and one-sided at the range ends."""
+        t = np.atleast_1d(np.asarray(theta, dtype=float))
+        f = self._ratio
+        out = np.empty_like(t)
+        central = (t - h >= 0.0) & (t + h <= self.theta_max)
+        c = t[central]
+        if order == 1:
+            out[central] = (f(c + h) - f(c - h)) / (2 * h)
+        else:
+            out[central] = (f(c + h) - 2 * f(c) + f(c - h)) / h**2
+        side = ~central
+        if side.any():
+            x = t[side]
+            sgn = np.where(x - h < 0.0, 1.0, -1.0)  # forward at the start, backward at the end
+            f0, f1, f2, f3 = f(x), f(x + sgn * h), f(x + 2 * sgn * h), f(x + 3 * sgn * h)
+            if order == 1:
+                out[side] = sgn * (-3 * f0 + 4 * f1 - f2) / (2 * h)
+            else:
+                out[side] = (2 * f0 - 5 * f1 + 4 * f2 - f3) / h**2
+        return out.reshape(np.shape(theta))[()]
+
+    def _d_ratio(self, theta):
+        if self._df is not None:
+            return np.asarray(self._df(np.asarray(theta, dtype=float)), dtype=float)[()]
+        return self._diff(theta, 1e-5 * self.theta_max, 1)
+
+    def _d2_ratio(self, theta):
+        if self._d2f is not None:
+            return np.asarray(self._d2f(np.asarray(theta, dtype=float)), dtype=float)[()]
+        return self._diff(theta, 1e-4 * self.theta_max, 2)
+
+    def _law_name(self) -> str:
+        return self.name
+
+    def _law_value(self):
+        return getattr(self._f, "__name__", "callable")
+
+    def __repr__(self):
+        return f"CallableGear({self._law_value()}, C={self.centre_distance!r})"
 
 
 def pitch_radii(ratio, centre_distance):

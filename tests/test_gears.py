@@ -178,3 +178,27 @@ def test_generic_quadrature_matches_adaptive_quad():
         ref = quad(lambda s: 1 / law.ratio(s), 0, x, points=knots[(knots > 0) & (knots < x)],
                    epsabs=1e-14, limit=1000)[0]
         assert law.input_angle(x) == pytest.approx(ref, abs=1e-12)
+
+
+def test_callable_law_matches_the_hyperbolic_one():
+    from slewgear import CallableGear
+
+    c1, c2 = 0.153083, 1.81478
+    h = HyperbolicGear(c1, c2)
+    g = CallableGear(lambda t: c2 / (c1 + t))
+    x = np.linspace(0, np.pi / 2, 29)
+    np.testing.assert_allclose(g.ratio(x), h.ratio(x), rtol=1e-14)
+    np.testing.assert_allclose(g.input_angle(x), h.input_angle(x), atol=1e-10)
+    np.testing.assert_allclose(g.ratio_derivative(x), h.ratio_derivative(x), rtol=1e-5)
+    rg, rh = convexity(g), convexity(h)
+    assert rg.convex == rh.convex
+    assert rg.driver.margin == pytest.approx(rh.driver.margin, rel=1e-3)
+    assert rg.driven.margin == pytest.approx(rh.driven.margin, rel=1e-3)
+
+
+def test_callable_law_is_validated():
+    from slewgear import CallableGear
+
+    with pytest.raises(ParameterError, match="positive gear ratio"):
+        CallableGear(lambda t: 1.0 - t)
+    assert not convexity(CallableGear(lambda t: 1 + 0.6 * np.sin(6 * t))).convex
