@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from orchestrator.master import Master
-from orchestrator.reference_run import compare, reference_for
+from orchestrator.reference_run import compare, reference_for, worst
 from orchestrator.scenario import load_scenario
 from slewgear import seed_loop
 from slewgear.reference import simulate
@@ -48,8 +48,8 @@ def timed_cosim(sc):
     wall = time.perf_counter() - t0
     ref = reference_for(sc)
     table = compare(res.t, res.data, ref.t, ref.data)
-    worst = max(table, key=lambda k: table[k]["max_error_rel_peak"])
-    return wall, table[worst]["max_error_rel_peak"], worst, res
+    name, err = worst(table)
+    return wall, err, name, res
 
 
 def libcosim_jacobi(sc):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator.master import Master
-from orchestrator.reference_run import compare, reference_for
+from orchestrator.reference_run import compare, reference_for, worst
 from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,11 +69,10 @@ def main(argv=None) -> int:
                 continue
             ref = reference_for(sc)
             table = compare(res.t, res.data, ref.t, ref.data)
-            worst = max(table, key=lambda k: table[k]["max_error_rel_peak"])
-            rel = table[worst]["max_error_rel_peak"]
+            name_w, rel = worst(table)
             shown = "unstable" if not math.isfinite(rel) or rel > 10 else f"{rel:.4%}"
             print(f"{name:22s} {algorithm:13s} {step:8.1e} {tol or '-':>9} {shown:>14s} "
-                  f"{worst:22s} {wall:8.2f}", flush=True)
+                  f"{name_w:22s} {wall:8.2f}", flush=True)
     return 0
 
 

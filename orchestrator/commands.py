@@ -177,22 +177,19 @@ def compare_main(argv=None) -> int:
     if problem:
         print(problem, file=sys.stderr)
         return 2
-    from .master import Master
-    from .reference_run import compare, reference_for
+    from .reference_run import run_and_compare
 
     out = Path(args.out) if args.out is not None else scenario.output_dir
     status, report = 0, {}
     for case, sc in _cases(scenario, args.case):
         try:
-            result = Master(sc).run()
-            ref = reference_for(sc)
+            result, _, table = run_and_compare(sc)
         except CoSimulationError as exc:
             print(f"{args.scenario}: {exc}", file=sys.stderr)
             return 2
         if not result.complete:
             print(f"error: {sc.name}: {result.message}", file=sys.stderr)
             status = 1
-        table = compare(result.t, result.data, ref.t, ref.data)
         report[case or sc.name] = table
         print(f"\n{sc.name}{f' [{case}]' if case else ''}: {sc.coupling.algorithm}, "
               f"H = {sc.coupling.step:g} s")
@@ -224,8 +221,7 @@ def convergence_main(argv=None) -> int:
     if problem:
         print(problem, file=sys.stderr)
         return 2
-    from .master import Master
-    from .reference_run import compare, reference_for
+    from .reference_run import run_and_compare, worst
     from .scenario import parse_scenario
 
     out = Path(args.out) if args.out is not None else scenario.output_dir
@@ -242,15 +238,13 @@ def convergence_main(argv=None) -> int:
         raw["experiment"]["step"] = H / 2**i
         try:
             sc = parse_scenario(raw, scenario.source)
-            result = Master(sc).run()
-            ref = reference_for(sc)
+            result, _, table = run_and_compare(sc)
         except CoSimulationError as exc:
             print(f"{args.scenario}: {exc}", file=sys.stderr)
             return 2
-        table = compare(result.t, result.data, ref.t, ref.data)
-        worst = max(table, key=lambda k: table[k]["max_error_rel_peak"])
+        name, error = worst(table)
         rows.append({"step": sc.coupling.step, "status": result.status,
-                     "worst_signal": worst, "error": table[worst]["max_error_rel_peak"],
+                     "worst_signal": name, "error": error,
                      "wall_time": result.stats["wall_time"]})
     for a, b in zip(rows, rows[1:], strict=False):
         b["order"] = (float(np.log2(a["error"] / b["error"]))

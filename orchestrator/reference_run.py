@@ -19,7 +19,7 @@ from slewgear.reference import simulate
 
 from .fmi import CoSimulationError
 
-__all__ = ["ReferenceRun", "reference_for", "compare"]
+__all__ = ["ReferenceRun", "reference_for", "compare", "worst", "run_and_compare"]
 
 
 @dataclass
@@ -112,3 +112,31 @@ def compare(t, data: dict, t_ref, ref: dict) -> dict[str, dict[str, float]]:
                      "peak": peak, "max_error_rel_peak": mx / peak if peak > 0 else
                      (0.0 if mx == 0 else float("inf"))}
     return out
+
+
+def worst(table: dict) -> tuple[str, float]:
+    """The signal with the largest max error relative to its peak, and that error."""
+    name = max(table, key=lambda k: table[k]["max_error_rel_peak"])
+    return name, table[name]["max_error_rel_peak"]
+
+
+def run_and_compare(scenario):
+    """Co-simulate ``scenario`` and compare it with its monolithic reference.
+
+    Returns
+    -------
+    result : CoSimResult
+    reference : ReferenceRun
+    table : dict
+        :func:`compare` of the two.
+
+    Raises
+    ------
+    CoSimulationError
+        If the master cannot be set up or the scenario has no reference roles.
+    """
+    from .master import Master
+
+    result = Master(scenario).run()
+    ref = reference_for(scenario)
+    return result, ref, compare(result.t, result.data, ref.t, ref.data)

@@ -9,7 +9,7 @@ import pytest
 
 from orchestrator.cli import main
 from orchestrator.master import Master
-from orchestrator.reference_run import compare, reference_for
+from orchestrator.reference_run import compare, reference_for, worst
 from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,8 +39,7 @@ def scenario(tmp_path, name, built_fmus, **changes):
 def worst_error(sc, result):
     ref = reference_for(sc)
     table = compare(result.t, result.data, ref.t, ref.data)
-    name = max(table, key=lambda k: table[k]["max_error_rel_peak"])
-    return name, table[name]["max_error_rel_peak"], table
+    return (*worst(table), table)
 
 
 def test_shipped_scenarios_are_the_pinned_six():
