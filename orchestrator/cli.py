@@ -56,12 +56,19 @@ def _export_ssp(argv: list[str]) -> int:
     return ssp_main(argv)
 
 
+def _crosscheck(argv: list[str]) -> int:
+    from .crosscheck import main as crosscheck_main
+
+    return crosscheck_main(argv)
+
+
 _COMMANDS = {
     "run": (_run, "co-simulate a scenario: results.csv, results.json, PNG plots"),
     "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
     "compare": (_compare, "co-simulation against the monolithic reference, per signal"),
     "convergence": (_convergence, "error against the reference as the step is halved"),
     "export-ssp": (_export_ssp, "export a scenario as an SSP 1.0 package (FMUs inside)"),
+    "crosscheck": (_crosscheck, "FMI cross-check files (_in.csv, _ref.csv, _ref.opt) per FMU"),
     "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
     "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
                       "(see 'orchestrate cases --help')"),
