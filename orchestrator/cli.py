@@ -62,6 +62,12 @@ def _crosscheck(argv: list[str]) -> int:
     return crosscheck_main(argv)
 
 
+def _gear(argv: list[str]) -> int:
+    from .gear_export import main as gear_main
+
+    return gear_main(argv)
+
+
 _COMMANDS = {
     "run": (_run, "co-simulate a scenario: results.csv, results.json, PNG plots"),
     "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
@@ -69,6 +75,7 @@ _COMMANDS = {
     "convergence": (_convergence, "error against the reference as the step is halved"),
     "export-ssp": (_export_ssp, "export a scenario as an SSP 1.0 package (FMUs inside)"),
     "crosscheck": (_crosscheck, "FMI cross-check files (_in.csv, _ref.csv, _ref.opt) per FMU"),
+    "gear": (_gear, "pitch curves of a gear pair: CSV, SVG, DXF, Fig 3 PNG, report"),
     "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
     "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
                       "(see 'orchestrate cases --help')"),
