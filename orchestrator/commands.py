@@ -117,8 +117,11 @@ def run_main(argv=None) -> int:
                   f"({sc.coupling.algorithm}) in {result.stats['wall_time']:.2f} s -> "
                   f"{paths['csv']}")
         else:
-            print(f"error: {label}: {result.message}; results up to t = {result.t[-1]:.9g} s "
+            reached = f"{result.t[-1]:.9g} s" if result.t.size else "the start"
+            print(f"error: {label}: {result.message}; results up to t = {reached} "
                   f"written to {paths['csv']} and marked incomplete", file=sys.stderr)
+            if isinstance(result.error, KeyboardInterrupt):
+                return 130
             status = 1
     if not args.no_plot and runs:
         from .plots import plot_results

@@ -412,6 +412,9 @@ class Master:
         except (CoSimulationError, np.linalg.LinAlgError) as exc:
             status, error = "incomplete", exc
             message = str(exc)
+        except KeyboardInterrupt as exc:
+            status, error = "incomplete", exc
+            message = f"interrupted at t = {times[-1] if times else t0:.9g} s"
         finally:
             for s in self.slaves:
                 s.close()
