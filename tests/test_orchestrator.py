@@ -49,11 +49,11 @@ def test_shipped_scenarios_are_the_pinned_six():
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_shipped_scenario_with_its_coupling_matches_the_reference(tmp_path, built_fmus, name):
-    """Each scenario's documented coupling (implicit with step doubling at 0.2 %, or
-    Gauss-Seidel at 0.1 ms for two_beam_general) keeps every recorded signal within 1 % of its
-    reference peak; horizon shortened to 0.3 s for CI: it covers the stiff initial transient,
-    where the coupling error is largest (8 s numbers: docs/performance.md)."""
-    sc = scenario(tmp_path, name, built_fmus, experiment__stop=0.3)
+    """Each scenario as shipped (8 s; implicit with step doubling at 0.2 %, or Gauss-Seidel at
+    0.1 ms for two_beam_general) keeps every recorded signal within 1 % of its reference peak.
+    The slowest tests of the suite (about 30-50 s each); the numbers are in
+    docs/performance.md."""
+    sc = scenario(tmp_path, name, built_fmus)
     result = Master(sc).run()
     assert result.complete, result.message
     signal, err, _ = worst_error(sc, result)
