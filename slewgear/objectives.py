@@ -1,0 +1,206 @@
+"""Design objectives and constraints of the integrated design (seed Section 4, Tables 3, 6).
+
+Pure functions of a trajectory or a design, for the optimiser to combine:
+
+* :func:`seed_cost_single` / :func:`seed_cost_two` -- the seed's Eq 33 cost at one instant
+  t_k (Tables 3 and 6, pinned reading in ``shared/spec/model.md``);
+* :func:`modal_ise`, :func:`peak_abs`, :func:`settling_time` -- trajectory objectives;
+* :func:`ratio_margin`, :func:`convexity_margin`, :func:`closed_loop_spectral_abscissa` --
+  constraints on the gear law and the regulator (feasible when >= 0, resp. < 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .gears import GearLaw, convexity
+
+__all__ = ["SeedCost", "TABLE3_COST", "TABLE6_COST", "seed_cost_single", "seed_cost_two",
+           "modal_ise", "peak_abs", "settling_time", "ratio_margin", "convexity_margin",
+           "closed_loop_spectral_abscissa"]
+
+
+@dataclass(frozen=True)
+class SeedCost:
+    """Weights and targets of the seed's single-instant cost (Eq 33).
+
+    Attributes
+    ----------
+    omega : float
+        Overall scale Omega [1].
+    w_angle : float
+        Weight w (single beam) or w_1 (two beams) [1].
+    w_rate : float
+        Weight of the rate term: 1 - w (single) or w_2 (two beams) [1].
+    angles : tuple of float
+        Target joint angles at t_k [rad].
+    rates : tuple of float
+        Target joint rates at t_k [rad/s].
+    t_k : float
+        The instant [s].
+    """
+
+    omega: float
+    w_angle: float
+    w_rate: float
+    angles: tuple
+    rates: tuple
+    t_k: float
+
+
+TABLE3_COST = SeedCost(1e4, 0.55, 0.45, (0.18279,), (0.4529,), 0.6)
+"""Table 3 (single beam): F(z0) = 42.6998 at the paper's starting state."""
+
+TABLE6_COST = SeedCost(1e4, 0.55, 0.5, (0.18117, 0.090778), (0.19956, 0.20797), 0.64)
+"""Table 6 (two beams), best reading: F(z0) = 21.772 in the paper."""
+
+
+def seed_cost_single(x_k, cost: SeedCost = TABLE3_COST) -> float:
+    """Eq 33 for the single beam: ``Omega {w (th - th*)^2 + (1 - w)(thd - thd*)^2 + w sum q^2}``.
+
+    Parameters
+    ----------
+    x_k : array_like, shape (2 + 2m,)
+        State ``[theta, q_1..q_m, theta_dot, q_dot_1..q_dot_m]`` at t_k.
+    cost : SeedCost
+        Weights and targets (Table 3 by default).
+
+    Returns
+    -------
+    float
+        The cost [1].
+
+    Examples
+    --------
+    >>> e_k = [0.18159, 0.050333, -0.0004777, -0.0000778, 0.53284, -0.01669, -0.00444, 0.00049]
+    >>> round(seed_cost_single(e_k), 2)
+    42.7
+    """
+    x = np.asarray(x_k, dtype=float)
+    m = x.size // 2 - 1
+    theta, q, rate = x[0], x[1:1 + m], x[1 + m]
+    w = cost.w_angle
+    return float(cost.omega * (w * (theta - cost.angles[0]) ** 2
+                               + cost.w_rate * (rate - cost.rates[0]) ** 2 + w * q @ q))
+
+
+def seed_cost_two(x_k, cost: SeedCost = TABLE6_COST) -> float:
+    """Eq 33 for the two beams (Table 6).
+
+    Weights: w_1 on theta_1 and beam-1 modes, 1 - w_1 on theta_2 and beam-2 modes, w_2 and
+    1 - w_2 on the two rates.
+
+    Parameters
+    ----------
+    x_k : array_like, shape (12,)
+        ``[th1, th2, q11, q12, q21, q22, th1d, th2d, ...]`` at t_k.
+    cost : SeedCost
+        Weights and targets (Table 6 by default).
+    """
+    x = np.asarray(x_k, dtype=float)
+    w1, w2 = cost.w_angle, cost.w_rate
+    th, q1, q2, rate = x[0:2], x[2:4], x[4:6], x[6:8]
+    a, r = cost.angles, cost.rates
+    return float(cost.omega * (w1 * (th[0] - a[0]) ** 2 + (1 - w1) * (th[1] - a[1]) ** 2
+                               + w2 * (rate[0] - r[0]) ** 2 + (1 - w2) * (rate[1] - r[1]) ** 2
+                               + w1 * q1 @ q1 + (1 - w1) * q2 @ q2))
+
+
+def modal_ise(t, q) -> float:
+    """Integral of the squared modal amplitudes, ``int sum_j q_j(t)^2 dt`` (trapezoidal) [m2 s].
+
+    Parameters
+    ----------
+    t : array_like, shape (k,)
+        Times [s].
+    q : array_like, shape (m, k) or (k,)
+        Modal coordinates [m].
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    return float(np.trapezoid(np.sum(q**2, axis=0), np.asarray(t, dtype=float)))
+
+
+def peak_abs(values) -> float:
+    """Largest absolute value of a signal (e.g. the peak tip deflection [m])."""
+    return float(np.max(np.abs(np.asarray(values, dtype=float))))
+
+
+def settling_time(t, values, target: float, band: float = 0.02) -> float:
+    """First time after which ``|values - target| <= band * |target|`` for good [s].
+
+    Returns ``inf`` when the signal is outside the band at the last sample.
+
+    Examples
+    --------
+    >>> t = np.linspace(0, 5, 501)
+    >>> round(settling_time(t, 1 - np.exp(-t), 1.0), 2)  # exp(-t) = 0.02 at t = 3.91
+    3.92
+    """
+    t = np.asarray(t, dtype=float)
+    outside = np.abs(np.asarray(values, dtype=float) - target) > band * abs(target)
+    if outside[-1]:
+        return float("inf")
+    idx = np.flatnonzero(outside)
+    return float(t[0] if idx.size == 0 else t[idx[-1] + 1])
+
+
+def ratio_margin(gear: GearLaw, minimum: float, samples: int = 2001) -> float:
+    """``min N_g - minimum`` over the slew range (feasible when >= 0) [1]."""
+    grid = np.linspace(0.0, gear.theta_max, samples)
+    return float(np.min(gear.ratio(grid)) - minimum)
+
+
+def convexity_margin(gear: GearLaw) -> float:
+    """The smaller convexity margin of the two pitch curves (feasible when > 0) [1]."""
+    return convexity(gear).margin
+
+
+def closed_loop_spectral_abscissa(structure, gains, gears, motors=None,
+                                  angles=(0.0,)) -> float:
+    """Largest real part of the linearised closed-loop poles, worst over the given angles.
+
+    The linearisation holds the gear ratio at its value at each angle (the pinned ideal drive
+    ``tau = E/N_g`` when ``motors`` is None, else ``b = Kt/(Ra N)`` and the back-emf damping
+    ``c`` and reflected inertia ``j`` of :mod:`slewgear.drive`).
+
+    Parameters
+    ----------
+    structure : Structure
+        Single beam or articulated beams.
+    gains : array_like, shape (n_joints, n_states)
+        Regulator gain in the paper's sign.
+    gears : sequence of GearLaw
+        One per joint.
+    motors : sequence of MotorParams, optional
+        One per joint; None for the ideal drive.
+    angles : sequence of float
+        Joint angles (applied to every joint) at which to linearise [rad].
+
+    Returns
+    -------
+    float
+        Stable when < 0 [1/s].
+    """
+    from .drive import drive_coefficients
+
+    G = np.atleast_2d(np.asarray(gains, dtype=float))
+    nj, n = structure.n_joints, structure.n_dof
+    worst = -np.inf
+    for angle in angles:
+        b = np.empty(nj)
+        c = np.zeros(nj)
+        j = np.zeros(nj)
+        for k in range(nj):
+            ratio, slope = gears[k].ratio_and_slope(angle)
+            if motors is None:
+                b[k] = 1.0 / ratio
+            else:
+                b[k], c[k], j[k] = drive_coefficients(motors[k], ratio, slope, 0.0)
+        A, B = structure.linearized(j)
+        A = A.copy()
+        A[n:, n:nj + n] -= B[n:, :] * c  # back-emf damping on the joint rates
+        poles = np.linalg.eigvals(A + B @ (b[:, None] * G))
+        worst = max(worst, float(np.max(poles.real)))
+    return worst
