@@ -38,6 +38,27 @@ def _load(path: str):
         return None, str(exc)
 
 
+def _start(parser: argparse.ArgumentParser, argv):
+    """Parse ``argv``, load the scenario, check ``--case``, pick the output directory.
+
+    Returns
+    -------
+    tuple or int
+        ``(args, scenario, out_dir)``, or the exit code 2 after printing the problems.
+    """
+    args = parser.parse_args(argv)
+    scenario, problem = _load(args.scenario)
+    if problem:
+        print(problem, file=sys.stderr)
+        return 2
+    if args.case and args.case not in scenario.cases:
+        print(f"{args.scenario}: --case: expected one of {sorted(scenario.cases)} but found "
+              f"{args.case!r}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out is not None else scenario.output_dir
+    return args, scenario, out
+
+
 def _cases(scenario, only: str | None):
     """``[(case name or None, scenario with the case's overrides)]``."""
     if not scenario.cases:
@@ -84,18 +105,12 @@ def run_main(argv=None) -> int:
         "for a bad scenario.")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     p.add_argument("--progress", action="store_true", help="show a progress bar (tqdm)")
-    args = p.parse_args(argv)
-    scenario, problem = _load(args.scenario)
-    if problem:
-        print(problem, file=sys.stderr)
-        return 2
-    if args.case and args.case not in scenario.cases:
-        print(f"{args.scenario}: --case: expected one of {sorted(scenario.cases)} but found "
-              f"{args.case!r}", file=sys.stderr)
-        return 2
+    started = _start(p, argv)
+    if isinstance(started, int):
+        return started
+    args, scenario, out = started
     from .master import Master
 
-    out = Path(args.out) if args.out is not None else scenario.output_dir
     runs, status = {}, 0
     for case, sc in _cases(scenario, args.case):
         try:
@@ -139,14 +154,12 @@ def reference_main(argv=None) -> int:
         "(slewgear.reference, Radau at rtol 1e-9) on the scenario's communication grid and "
         "write DIR/reference.csv and DIR/reference.json with the same column names as "
         "'orchestrate run'.")
-    args = p.parse_args(argv)
-    scenario, problem = _load(args.scenario)
-    if problem:
-        print(problem, file=sys.stderr)
-        return 2
+    started = _start(p, argv)
+    if isinstance(started, int):
+        return started
+    args, scenario, out = started
     from .reference_run import reference_for
 
-    out = Path(args.out) if args.out is not None else scenario.output_dir
     for case, sc in _cases(scenario, args.case):
         try:
             ref = reference_for(sc)
@@ -175,14 +188,12 @@ def compare_main(argv=None) -> int:
         "--tolerance of its peak.")
     p.add_argument("--tolerance", type=float, default=0.01,
                    help="allowed max error relative to each signal's peak (default 0.01)")
-    args = p.parse_args(argv)
-    scenario, problem = _load(args.scenario)
-    if problem:
-        print(problem, file=sys.stderr)
-        return 2
+    started = _start(p, argv)
+    if isinstance(started, int):
+        return started
+    args, scenario, out = started
     from .reference_run import run_and_compare
 
-    out = Path(args.out) if args.out is not None else scenario.output_dir
     status, report = 0, {}
     for case, sc in _cases(scenario, args.case):
         try:
@@ -219,15 +230,13 @@ def convergence_main(argv=None) -> int:
     p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel", "implicit"), default=None)
     p.add_argument("--halvings", type=int, default=2, help="how many times to halve H")
     p.add_argument("--stop", type=float, default=None, help="shorter horizon [s]")
-    args = p.parse_args(argv)
-    scenario, problem = _load(args.scenario)
-    if problem:
-        print(problem, file=sys.stderr)
-        return 2
+    started = _start(p, argv)
+    if isinstance(started, int):
+        return started
+    args, scenario, out = started
     from .reference_run import run_and_compare, worst
     from .scenario import parse_scenario
 
-    out = Path(args.out) if args.out is not None else scenario.output_dir
     raw = json.loads(json.dumps(scenario.raw))
     raw.pop("cases", None)
     if args.stop is not None:

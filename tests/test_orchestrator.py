@@ -346,3 +346,12 @@ def test_implicit_needs_state_capability(tmp_path, thirdparty_fmus, capsys):
                                   extra={"coupling": {"algorithm": "implicit"}})
     assert main(["run", str(path), "--no-plot"]) == 2
     assert "canGetAndSetFMUstate" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["run", "reference", "compare"])
+def test_unknown_case_is_a_usage_error_for_every_command(tmp_path, command, capsys):
+    path = ROOT / "scenarios" / "single_beam_circular.json"
+    assert main([command, str(path), "--case", "nope", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--case" in err and "'nope'" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
