@@ -128,10 +128,12 @@ class ClosedLoop:
         if self.voltage_limit is not None:
             E = np.clip(E, -self.voltage_limit, self.voltage_limit)
         xdot = np.column_stack([self.rhs(ti, X[:, k]) for k, ti in enumerate(t)])
+        inertia = np.empty((nj, t.size))
         for j in range(nj):
             sfx = f"[{j + 1}]" if nj > 1 else ""
             d = drive_output(self.motors[j], self.gears[j], E[j], X[j], X[n + j])
             theta_ddot = xdot[n + j]
+            inertia[j] = d.reflected_inertia
             signals = {
                 "E": (E[j], "V"),
                 "tau": (d.torque - d.reflected_inertia * theta_ddot, "N.m"),
@@ -153,9 +155,8 @@ class ClosedLoop:
         strains = np.column_stack([s.strains(X[:n, k]) for k in range(t.size)])
         for g in range(strains.shape[0]):
             out[f"strain[{g + 1}]"] = (strains[g], "V")
-        inertia = [[float(drive_output(self.motors[j], self.gears[j], 0.0, X[j, k], 0.0)
-                          .reflected_inertia) for j in range(nj)] for k in range(t.size)]
-        out["energy"] = (np.array([s.energy(X[:, k], inertia[k]) for k in range(t.size)]), "J")
+        out["energy"] = (np.array([s.energy(X[:, k], inertia[:, k]) for k in range(t.size)]),
+                         "J")
         return out
 
 
