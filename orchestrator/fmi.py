@@ -26,7 +26,8 @@ from fmpy.fmi2 import (
     free,
 )
 
-__all__ = ["CoSimulationError", "FMIStatusError", "FmuUnit", "Slave", "Variable", "STATUS"]
+__all__ = ["CoSimulationError", "FMIStatusError", "FmuUnit", "InstancePool", "Slave", "Variable",
+           "STATUS"]
 
 STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
@@ -223,6 +224,30 @@ class Slave:
         else:
             self.call("setString", vrs, [str(x) for x in values])
 
+    def recycle(self) -> bool:
+        """Bring the instance back to *instantiated* for another run (fmi2Reset).
+
+        Terminates it first when it is initialised. FMI 2.0 allows fmi2Reset after
+        fmi2Terminate and after fmi2Error, never after fmi2Fatal.
+
+        Returns
+        -------
+        bool
+            False when the instance cannot be reused (fatal, closed, or a call failed); the
+            caller must then :meth:`close` it and instantiate a new one.
+        """
+        if self.state in ("fatal", "closed", "new"):
+            return False
+        try:
+            if self.state in ("initializing", "stepping", "discarded"):
+                self.fmu.terminate()
+            self.fmu.reset()
+        except Exception:  # noqa: BLE001 - any failure: the caller instantiates afresh
+            return False
+        self.state, self.time = "instantiated", None
+        self.messages.clear()
+        return True
+
     def close(self) -> None:
         """Terminate and free as the instance's state allows; never raises."""
         try:
@@ -237,3 +262,50 @@ class Slave:
             pass
         finally:
             self.state = "closed"
+
+
+class InstancePool:
+    """Live instances kept across runs, one per (FMU, instance name), reset between runs.
+
+    A process that runs many co-simulations of the same system (an optimiser's worker)
+    instantiates each FMU once: :meth:`acquire` hands out a recycled instance
+    (fmi2Terminate + fmi2Reset) when there is one and instantiates otherwise; :meth:`release`
+    takes it back. Instances that cannot be reset (after fmi2Fatal) are freed and replaced.
+
+    Attributes
+    ----------
+    instantiated : int
+        fmi2Instantiate calls made.
+    reused : int
+        Runs that used a recycled instance.
+    """
+
+    def __init__(self):
+        self._idle: dict[tuple[str, str], Slave] = {}
+        self.instantiated = 0
+        self.reused = 0
+
+    def acquire(self, unit: FmuUnit, name: str) -> Slave:
+        """An instance of ``unit`` called ``name``, in state *instantiated*."""
+        slave = self._idle.pop((unit.sha256, name), None)
+        if slave is not None:
+            if slave.recycle():
+                self.reused += 1
+                return slave
+            slave.close()
+        self.instantiated += 1
+        return Slave(unit, name)
+
+    def release(self, slave: Slave) -> None:
+        """Take ``slave`` back for reuse (it is reset on the next :meth:`acquire`)."""
+        key = (slave.unit.sha256, slave.name)
+        if slave.state in ("fatal", "closed") or key in self._idle:
+            slave.close()
+            return
+        self._idle[key] = slave
+
+    def close(self) -> None:
+        """Terminate and free every idle instance."""
+        for slave in self._idle.values():
+            slave.close()
+        self._idle.clear()

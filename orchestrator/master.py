@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fmi import CoSimulationError, FMIStatusError, FmuUnit, Slave
+from .fmi import CoSimulationError, FMIStatusError, FmuUnit, InstancePool, Slave
 
 __all__ = ["CoSimResult", "Master", "run_scenario"]
 
@@ -95,10 +95,14 @@ class Master:
     ----------
     scenario : Scenario
         Validated scenario.
+    pool : InstancePool, optional
+        Take instances from (and give them back to) this pool instead of instantiating and
+        freeing them in every :meth:`run`: repeated runs then reset the FMUs (fmi2Reset).
     """
 
-    def __init__(self, scenario):
+    def __init__(self, scenario, pool: InstancePool | None = None):
         self.scenario = scenario
+        self.pool = pool
         c = scenario.coupling
         self.algorithm = c.algorithm
         self.H = float(c.step)
@@ -215,7 +219,7 @@ class Master:
     def _instantiate_and_initialize(self) -> None:
         sc = self.scenario
         for name, unit, inst in zip(self.names, self.units, sc.instances.values(), strict=True):
-            slave = Slave(unit, name)
+            slave = Slave(unit, name) if self.pool is None else self.pool.acquire(unit, name)
             self.slaves.append(slave)
             for pname, value in inst.parameters.items():
                 slave.set([unit.variable(pname)], [value])
@@ -417,7 +421,10 @@ class Master:
             message = f"interrupted at t = {times[-1] if times else t0:.9g} s"
         finally:
             for s in self.slaves:
-                s.close()
+                if self.pool is None:
+                    s.close()
+                else:
+                    self.pool.release(s)
         self.stats["wall_time"] = _time.perf_counter() - start
         data = {ref: np.array([r[c] for r in rows]) for c, (_, _, ref) in
                 enumerate(self.recorded)}
@@ -454,8 +461,9 @@ def energy_audit(master: Master, result: CoSimResult) -> dict:
                 omega = result.data.get(sl.ref_src)
                 if tau is None or omega is None or tau.size < 2:
                     continue
-                side_a = H * np.sum(tau[:-1] * omega[:-1])
-                side_b = H * np.sum(tau[:-1] * 0.5 * (omega[:-1] + omega[1:]))
+                with np.errstate(over="ignore", invalid="ignore"):  # a diverged run
+                    side_a = H * np.sum(tau[:-1] * omega[:-1])
+                    side_b = H * np.sum(tau[:-1] * 0.5 * (omega[:-1] + omega[1:]))
                 out[f"{tl.ref_src} -> {tl.ref_dst}"] = {
                     "speed": sl.ref_src, "energy_source_side": float(side_a),
                     "energy_sink_side": float(side_b),
