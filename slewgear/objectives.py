@@ -17,7 +17,8 @@ import numpy as np
 
 from .gears import GearLaw, convexity
 
-__all__ = ["SeedCost", "TABLE3_COST", "TABLE6_COST", "seed_cost_single", "seed_cost_two",
+__all__ = ["SeedCost", "TABLE3_COST", "TABLE6_COST", "weighted_squared_error",
+           "seed_cost_single", "seed_cost_two",
            "modal_ise", "peak_abs", "settling_time", "ratio_margin", "convexity_margin",
            "closed_loop_spectral_abscissa"]
 
@@ -55,6 +56,25 @@ TABLE3_COST = SeedCost(1e4, 0.55, 0.45, (0.18279,), (0.4529,), 0.6)
 
 TABLE6_COST = SeedCost(1e4, 0.55, 0.5, (0.18117, 0.090778), (0.19956, 0.20797), 0.64)
 """Table 6 (two beams), best reading: F(z0) = 21.772 in the paper."""
+
+
+def weighted_squared_error(values, targets, weights, scale: float = 1.0) -> float:
+    """``scale * sum_i weights_i (values_i - targets_i)^2``: the form of the seed's Eq 33.
+
+    Parameters
+    ----------
+    values, targets, weights : array_like, shape (n,)
+        Signals at the instant t_k, their targets and their weights.
+    scale : float
+        Overall scale (the seed's Omega).
+
+    Examples
+    --------
+    >>> weighted_squared_error([1.0, 2.0], [0.0, 0.0], [0.5, 0.25], scale=2.0)
+    3.0
+    """
+    e = np.asarray(values, dtype=float) - np.asarray(targets, dtype=float)
+    return float(scale * np.sum(np.asarray(weights, dtype=float) * e * e))
 
 
 def seed_cost_single(x_k, cost: SeedCost = TABLE3_COST) -> float:
