@@ -68,8 +68,13 @@ FMUS = (
 
 
 def default_build_dir() -> Path:
-    """Where ``orchestrate build`` puts FMUs by default: ``build/fmus`` in the checkout."""
-    return REPO / "build" / "fmus"
+    """Where built-in FMUs live.
+
+    ``$SLEWGEAR_FMU_DIR`` if set, else ``build/fmus`` in the checkout; ``orchestrate build``
+    writes there and scenarios naming a built-in model use it.
+    """
+    env = os.environ.get("SLEWGEAR_FMU_DIR")
+    return Path(env).expanduser().resolve() if env else REPO / "build" / "fmus"
 
 
 class BuildError(RuntimeError):

@@ -1,0 +1,486 @@
+"""The ``optimize`` section of a scenario, checked and resolved into a :class:`DesignProblem`.
+
+The JSON Schema (``scenario.schema.json``, ``$.optimize``) checks the shape when the scenario is
+loaded; :func:`design_problem` adds what needs the FMUs and the rest of the file: every design
+variable is a Real parameter of an instance (or an LQR weight), bounds are ordered and hold the
+start, signals are outputs, instants lie on the communication grid, constraint roles exist.
+Every problem is reported at once, as :class:`~orchestrator.scenario.ScenarioError` with JSON
+paths, like the rest of the scenario.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scenario import (
+    Problem,
+    Scenario,
+    ScenarioError,
+    _lookup,
+    _num,
+    _read_model,
+    parse_scenario,
+)
+
+__all__ = ["DesignVariable", "DesignProblem", "design_problem", "resolved_raw",
+           "LQR_INSTANCE"]
+
+LQR_INSTANCE = "lqr"
+"""Pseudo-instance of the LQR weights (``lqr.Q[i]``, ``lqr.R[i]``, 1-based diagonal index)."""
+
+_LQR_NAME = re.compile(r"^(Q|R)\[([1-9][0-9]*)\]$")
+_GRID_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class DesignVariable:
+    """One design variable.
+
+    Attributes
+    ----------
+    name : str
+        ``"instance.variable"`` or ``"lqr.Q[i]"`` / ``"lqr.R[i]"``.
+    lower, upper, start : float
+        Bounds and start value, in the variable's own unit.
+    scale : {"linear", "log"}
+        The optimiser searches ``value`` or ``log10(value)``, normalised to [0, 1] over the
+        bounds so that every variable has the same scale (the gains of the seed span five
+        orders of magnitude).
+    """
+
+    name: str
+    lower: float
+    upper: float
+    start: float
+    scale: str = "linear"
+
+    def _ends(self):
+        if self.scale == "log":
+            return math.log10(self.lower), math.log10(self.upper)
+        return self.lower, self.upper
+
+    def to_search(self, value) -> float:
+        """Value -> search coordinate: 0 at ``lower``, 1 at ``upper``.
+
+        Linear in the value, or in its log10 for ``scale == "log"``.
+        """
+        a, b = self._ends()
+        v = math.log10(value) if self.scale == "log" else float(value)
+        return (v - a) / (b - a)
+
+    def from_search(self, u) -> float:
+        """Search coordinate -> value (the bounds exactly at 0 and 1)."""
+        u = float(u)
+        if u == 0.0:
+            return self.lower
+        if u == 1.0:
+            return self.upper
+        a, b = self._ends()
+        v = a + u * (b - a)
+        return float(10.0 ** v) if self.scale == "log" else float(v)
+
+    @property
+    def search_bounds(self) -> tuple[float, float]:
+        """Bounds in the search coordinate: ``(0, 1)``."""
+        return 0.0, 1.0
+
+
+@dataclass(frozen=True)
+class DesignProblem:
+    """A checked integrated-design problem.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario as loaded (its experiment and coupling are those of the final report).
+    evaluation : Scenario
+        The scenario each design is simulated with: the ``optimize.evaluation`` stop, step and
+        coupling, recording every signal the objective and constraints read.
+    variables : tuple of DesignVariable
+        In the order of the file.
+    objective : tuple of dict
+        Objective terms (schema defaults filled in), each with a unique ``name``.
+    constraints : tuple of dict
+        Constraints (defaults filled in), each with a unique ``name``.
+    regulator : dict or None
+        ``{"controller", "Q", "R"}`` when the regulator is parameterised by LQR weights.
+    method : str
+        ``"SLSQP"``, ``"trust-constr"`` or ``"differential_evolution"``.
+    options : dict
+        Passed to scipy.
+    fd_step : float
+        Forward-difference step relative to each variable's search range.
+    seed : int
+        Seed of the stochastic methods.
+    max_evaluations : int or None
+        Budget of evaluations.
+    fmu_files : dict
+        Built-in model name -> FMU file, as resolved here (workers use it).
+    """
+
+    scenario: Scenario
+    evaluation: Scenario
+    variables: tuple
+    objective: tuple
+    constraints: tuple
+    regulator: dict | None
+    method: str
+    options: dict
+    fd_step: float
+    seed: int
+    max_evaluations: int | None
+    fmu_files: dict = field(default_factory=dict)
+    _structure_cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def names(self) -> list[str]:
+        """Design variable names."""
+        return [v.name for v in self.variables]
+
+    def x0(self) -> np.ndarray:
+        """Start point in search coordinates."""
+        return np.array([v.to_search(v.start) for v in self.variables], dtype=float)
+
+    def bounds(self) -> list[tuple[float, float]]:
+        """Bounds in search coordinates."""
+        return [v.search_bounds for v in self.variables]
+
+    def design(self, x) -> dict[str, float]:
+        """Search point -> ``{name: value}``."""
+        return {v.name: v.from_search(xi) for v, xi in zip(self.variables, x, strict=True)}
+
+    def parameters(self, design: dict) -> dict[str, float]:
+        """Design values -> the FMU parameters to set, ``{"instance.variable": value}``.
+
+        With a ``regulator`` section the LQR weights become the controller gains
+        ``G[i,k]`` (LQR on the beam's linearised unit-torque plant, :mod:`slewgear.regulator`).
+        """
+        params = {k: v for k, v in design.items() if not k.startswith(LQR_INSTANCE + ".")}
+        if self.regulator is not None:
+            from slewgear.regulator import design_gain
+
+            Q = np.array(self.regulator["Q"], dtype=float)
+            R = np.array(self.regulator["R"], dtype=float)
+            for name, value in design.items():
+                m = _LQR_NAME.match(name.partition(".")[2]) if name.startswith("lqr.") else None
+                if m:
+                    (Q if m.group(1) == "Q" else R)[int(m.group(2)) - 1] = value
+            structure = self._structure(params)
+            G = design_gain(structure, np.diag(Q), np.diag(R)).G
+            ctrl = self.regulator["controller"]
+            for i in range(G.shape[0]):
+                for k in range(G.shape[1]):
+                    params[f"{ctrl}.G[{i + 1},{k + 1}]"] = float(G[i, k])
+        return params
+
+    def _structure(self, params):
+        from .reference_run import _component
+
+        beam = self.scenario.reference["beam"]
+        own = {k: v for k, v in params.items() if k.startswith(beam + ".")}
+        key = tuple(sorted(own.items()))
+        if key not in self._structure_cache:
+            sc = self.scenario.with_parameters(own) if own else self.scenario
+            self._structure_cache[key] = _component(sc, beam).structure
+        return self._structure_cache[key]
+
+    def constraint_names(self) -> list[str]:
+        """Names of the scalar constraint functions (feasible when >= 0), in order."""
+        out = []
+        for c in self.constraints:
+            if c["type"] == "signal_bounds":
+                out += [f"{c['name']}.lower"] * ("lower" in c) + [f"{c['name']}.upper"] * (
+                    "upper" in c)
+            else:
+                out.append(c["name"])
+        return out
+
+
+_OBJECTIVE_DEFAULTS = {"weight": 1.0, "scale": 1.0, "band": 0.02}
+_CONSTRAINT_DEFAULTS = {"convex": {"margin": 0.0}, "stable": {"margin": 0.0, "angles": 9}}
+
+
+def resolved_raw(scenario: Scenario) -> dict:
+    """The scenario's JSON without ``optimize``, for a process that must not build FMUs.
+
+    FMU paths become absolute; built-in model names stay (so the physics roles of the
+    reference stay known) and ``raw["_fmus"]`` maps each to the file the client resolved:
+    workers pass it as ``resolve_fmu`` and never build FMUs themselves.
+    """
+    raw = copy.deepcopy(scenario.raw)
+    raw.pop("optimize", None)
+    fmus = {}
+    for name, inst in scenario.instances.items():
+        if inst.builtin is None:
+            raw["instances"][name]["fmu"] = str(inst.fmu)
+        else:
+            fmus[inst.builtin] = str(inst.fmu)
+    return raw, fmus
+
+
+def design_problem(scenario: Scenario) -> DesignProblem:
+    """Check the scenario's ``optimize`` section against the FMUs and resolve it.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A loaded scenario with an ``optimize`` section.
+
+    Returns
+    -------
+    DesignProblem
+
+    Raises
+    ------
+    ScenarioError
+        Listing every problem, at JSON paths under ``$.optimize``.
+    """
+    src = scenario.source
+    opt = scenario.optimize
+    if not opt:
+        raise ScenarioError(src, [Problem("$.optimize", "expected an 'optimize' section (the "
+                                                        "design problem) but found none")])
+    problems: list[Problem] = []
+
+    def add(path, message):
+        problems.append(Problem("$.optimize" + path, message))
+
+    models = {}
+    for name, inst in scenario.instances.items():
+        try:
+            models[name] = _read_model(inst.fmu)
+        except Exception:  # noqa: BLE001 - the loader has already reported unreadable FMUs
+            pass
+    names = list(scenario.instances)
+    reg = opt.get("regulator")
+    if reg is not None:
+        if reg["controller"] not in names:
+            add(".regulator.controller", f"unknown instance: expected one of "
+                                         f"{', '.join(names)} but found {reg['controller']!r}")
+        if not scenario.reference:
+            add(".regulator", "expected the scenario's 'reference' section (which instance is "
+                              "the beam) to design LQR gains, but found none")
+
+    # -- evaluation scenario ------------------------------------------------------------------
+    evaluation_spec = opt.get("evaluation", {})
+    step = float(evaluation_spec.get("step", scenario.coupling.step))
+    t0 = float(scenario.start)
+
+    def on_grid(path, t):
+        k = (t - t0) / step
+        if t <= t0 or abs(k - round(k)) > _GRID_TOL * max(1.0, k):
+            add(path, f"expected an instant after start = {_num(t0)} s on the communication "
+                      f"grid (step {_num(step)} s) but found {_num(t)}")
+            return False
+        return True
+
+    signals: list[str] = []
+
+    def signal(path, ref):
+        inst, _, var = ref.partition(".")
+        if inst not in names:
+            add(path, f"unknown instance: expected one of {', '.join(names)} but found "
+                      f"{inst!r}")
+            return
+        if inst in models:
+            _, msg = _lookup(models[inst], inst, var, "output")
+            if msg:
+                add(path, msg)
+                return
+        if ref not in signals:
+            signals.append(ref)
+
+    # -- variables -----------------------------------------------------------------------------
+    variables = []
+    seen = {}
+    for i, v in enumerate(opt["variables"]):
+        path = f".variables[{i}]"
+        name = v["name"]
+        if name in seen:
+            add(path + ".name", f"expected each design variable once but found {name!r} again "
+                                f"(first at $.optimize.variables[{seen[name]}])")
+            continue
+        seen[name] = i
+        inst, dot, var = name.partition(".")
+        start = v.get("start")
+        if inst == LQR_INSTANCE:
+            m = _LQR_NAME.match(var)
+            if reg is None:
+                add(path + ".name", f"expected an 'optimize.regulator' section for the LQR "
+                                    f"weight {name!r} but found none")
+                continue
+            if not m:
+                add(path + ".name", f"expected lqr.Q[i] or lqr.R[i] (1-based diagonal index) "
+                                    f"but found {name!r}")
+                continue
+            size = len(reg[m.group(1)])
+            if int(m.group(2)) > size:
+                add(path + ".name", f"expected an index in 1..{size} (the length of "
+                                    f"regulator.{m.group(1)}) but found {name!r}")
+                continue
+            if start is None:
+                start = reg[m.group(1)][int(m.group(2)) - 1]
+        else:
+            if not dot or inst not in names:
+                add(path + ".name", f"expected \"instance.variable\" with an instance of "
+                                    f"{', '.join(names)} (or lqr.Q[i] / lqr.R[i]) but found "
+                                    f"{name!r}")
+                continue
+            if inst in models:
+                mv, msg = _lookup(models[inst], inst, var, "settable")
+                if msg:
+                    add(path + ".name", msg)
+                    continue
+                if mv.causality != "parameter" or mv.type != "Real":
+                    add(path + ".name", f"expected a Real parameter but found {name!r}, "
+                                        f"{'an' if mv.type == 'Integer' else 'a'} {mv.type} "
+                                        f"{mv.causality}")
+                    continue
+                for which, limit in (("lower", mv.min), ("upper", mv.max)):
+                    bad = limit is not None and (v[which] < limit if which == "lower"
+                                                 else v[which] > limit)
+                    if bad:
+                        add(f"{path}.{which}", f"expected a bound inside the FMU's range of "
+                                               f"{name} ({which} limit {_num(limit)}) but "
+                                               f"found {_num(v[which])}")
+            if reg is not None and inst == reg["controller"] and var.startswith("G["):
+                add(path + ".name", f"expected no gain variables when the regulator is "
+                                    f"parameterised by LQR weights but found {name!r}")
+                continue
+            if start is None:
+                start = scenario.instances[inst].parameters.get(var)
+                if start is None:
+                    add(path, f"expected a 'start' (the instances.{inst}.parameters of this "
+                              f"file do not set {var}) but found none")
+                    continue
+        lo, hi = float(v["lower"]), float(v["upper"])
+        scale = v.get("scale", "linear")
+        if not lo < hi:
+            add(path + ".upper", f"expected upper > lower = {_num(lo)} but found {_num(hi)}")
+            continue
+        if scale == "log" and lo <= 0:
+            add(path + ".lower", f"expected lower > 0 for scale 'log' but found {_num(lo)}")
+            continue
+        if not lo <= start <= hi:
+            add(path + ".start", f"expected a start in [{_num(lo)}, {_num(hi)}] but found "
+                                 f"{_num(start)}")
+            continue
+        variables.append(DesignVariable(name, lo, hi, float(start), scale))
+
+    # -- objective -------------------------------------------------------------------------------
+    last = [t0]
+    objective = []
+    taken = set()
+
+    def unique(base, idx):
+        name = base if base not in taken else f"{base}_{idx}"
+        taken.add(name)
+        return name
+
+    for i, term in enumerate(opt["objective"]):
+        path = f".objective[{i}]"
+        t = dict(_OBJECTIVE_DEFAULTS)
+        t.update(copy.deepcopy(term))
+        t["name"] = unique(term.get("name", term["type"]), i)
+        kind = term["type"]
+        if kind == "point":
+            if on_grid(path + ".time", float(term["time"])):
+                last.append(float(term["time"]))
+            for j, entry in enumerate(term["terms"]):
+                signal(f"{path}.terms[{j}].signal", entry["signal"])
+            t["terms"] = [dict(e, target=e.get("target", 0.0)) for e in term["terms"]]
+        elif kind == "modal_ise":
+            for j, ref in enumerate(term["signals"]):
+                signal(f"{path}.signals[{j}]", ref)
+        else:
+            signal(path + ".signal", term["signal"])
+        objective.append(t)
+
+    # -- constraints -------------------------------------------------------------------------------
+    constraints = []
+    needs_end = False
+    for i, con in enumerate(opt.get("constraints", [])):
+        path = f".constraints[{i}]"
+        c = dict(_CONSTRAINT_DEFAULTS.get(con["type"], {}))
+        c.update(copy.deepcopy(con))
+        kind = con["type"]
+        c["name"] = unique(f"{kind}:{con['drive']}" if "drive" in con else
+                           f"{kind}:{con['signal']}" if "signal" in con else kind, i)
+        if kind in ("min_ratio", "convex"):
+            drive = con["drive"]
+            if drive not in names:
+                add(path + ".drive", f"unknown instance: expected one of {', '.join(names)} "
+                                     f"but found {drive!r}")
+            elif scenario.instances[drive].builtin != "MotorGear":
+                add(path + ".drive", f"expected a MotorGear instance (the gear law lives "
+                                     f"there) but found {drive!r} "
+                                     f"({scenario.instances[drive].fmu.name})")
+        elif kind == "signal_bounds":
+            signal(path + ".signal", con["signal"])
+            if "lower" not in con and "upper" not in con:
+                add(path, "expected 'lower', 'upper' or both but found neither")
+            elif "lower" in con and "upper" in con and not con["lower"] <= con["upper"]:
+                add(path + ".upper", f"expected upper >= lower = {_num(con['lower'])} but "
+                                     f"found {_num(con['upper'])}")
+            if "time" in con:
+                if on_grid(path + ".time", float(con["time"])):
+                    last.append(float(con["time"]))
+            else:
+                needs_end = True
+        elif kind == "final_angle":
+            signal(path + ".signal", con["signal"])
+            if "time" in con:
+                if on_grid(path + ".time", float(con["time"])):
+                    last.append(float(con["time"]))
+            else:
+                needs_end = True
+        elif kind == "stable" and not scenario.reference:
+            add(path, "expected the scenario's 'reference' section (beam, drives, controller "
+                      "roles) to linearise the closed loop, but found none")
+        constraints.append(c)
+
+    stop = evaluation_spec.get("stop")
+    if stop is None:
+        trajectory = any(t["type"] != "point" for t in objective) or needs_end
+        stop = scenario.stop if trajectory or len(last) == 1 else max(last)
+    else:
+        stop = float(stop)
+        on_grid(".evaluation.stop", stop)
+        late = [t for t in last if t > stop + _GRID_TOL]
+        if late:
+            add(".evaluation.stop", f"expected a stop at or after every instant the objective "
+                                    f"and constraints read (latest {_num(max(late))} s) but "
+                                    f"found {_num(stop)}")
+
+    alg = dict(opt.get("algorithm", {}))
+    if problems:
+        raise ScenarioError(src, problems)
+
+    raw, fmu_files = resolved_raw(scenario)
+    raw.pop("cases", None)
+    raw["experiment"] = dict(raw["experiment"], stop=stop, step=step)
+    if "coupling" in evaluation_spec:
+        raw["coupling"] = copy.deepcopy(evaluation_spec["coupling"])
+    outputs = list(scenario.outputs)
+    raw["outputs"] = outputs + [s for s in signals if s not in outputs]
+    try:
+        evaluation = parse_scenario(raw, src, resolve_fmu=fmu_files.__getitem__)
+    except ScenarioError as exc:
+        moved = []
+        for p in exc.problems:
+            where = p.path.replace("$.coupling", "$.optimize.evaluation.coupling")
+            where = where.replace("$.experiment.step", "$.optimize.evaluation.step")
+            where = where.replace("$.experiment.stop", "$.optimize.evaluation.stop")
+            moved.append(Problem(where, p.message))
+        raise ScenarioError(src, moved) from None
+    return DesignProblem(
+        scenario=scenario, evaluation=evaluation, variables=tuple(variables),
+        objective=tuple(objective), constraints=tuple(constraints), regulator=reg,
+        method=alg.get("method", "SLSQP"), options=dict(alg.get("options", {})),
+        fd_step=float(alg.get("fd_step", 1e-3)), seed=int(alg.get("seed", 1)),
+        max_evaluations=alg.get("max_evaluations"), fmu_files=fmu_files)
