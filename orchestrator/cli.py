@@ -50,6 +50,12 @@ def _convergence(argv: list[str]) -> int:
     return convergence_main(argv)
 
 
+def _optimize(argv: list[str]) -> int:
+    from .optimize_command import optimize_main
+
+    return optimize_main(argv)
+
+
 def _export_ssp(argv: list[str]) -> int:
     from .ssp import main as ssp_main
 
@@ -73,6 +79,7 @@ _COMMANDS = {
     "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
     "compare": (_compare, "co-simulation against the monolithic reference, per signal"),
     "convergence": (_convergence, "error against the reference as the step is halved"),
+    "optimize": (_optimize, "integrated design: tune FMU parameters by co-simulation on Dask"),
     "export-ssp": (_export_ssp, "export a scenario as an SSP 1.0 package (FMUs inside)"),
     "crosscheck": (_crosscheck, "FMI cross-check files (_in.csv, _ref.csv, _ref.opt) per FMU"),
     "gear": (_gear, "pitch curves of a gear pair: CSV, SVG, DXF, Fig 3 PNG, report"),

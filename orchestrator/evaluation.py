@@ -1,0 +1,288 @@
+"""One design evaluation: a co-simulation through the orchestrator, scored for the optimiser.
+
+:func:`evaluate` is what a Dask worker runs. It is a pure function of its task (a plain,
+picklable dict made by :func:`make_task`); each worker process keeps its parsed scenarios and
+an :class:`~orchestrator.fmi.InstancePool`, so it extracts and instantiates every FMU once and
+resets the instances between evaluations.
+
+Status of an evaluation
+-----------------------
+``ok``
+    Simulated; every constraint holds.
+``infeasible``
+    A constraint is violated (screened before simulating when it is a property of the
+    parameters -- gear ratio, convexity, linearised stability -- or of the trajectory), or the
+    FMUs refused the parameters.
+``failed``
+    The co-simulation stopped early (an FMU returned discard/error/fatal, the implicit coupling
+    did not converge); the message names instance, function and time.
+``diverged``
+    The trajectory left the finite range (NaN, inf or a magnitude above :data:`BLOW_UP`).
+
+None of these raises: a bad design is a record, never a crash. Only an environment fault (a
+worker that sees a different FMU file than the client) raises :class:`EvaluationError`.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import socket
+import time
+
+import numpy as np
+
+__all__ = ["BLOW_UP", "EvaluationError", "make_task", "task_key", "evaluate",
+           "objective_terms", "constraint_values"]
+
+BLOW_UP = 1e6
+"""A recorded signal larger than this in magnitude marks the run as diverged."""
+
+FEASIBILITY_TOLERANCE = 1e-9
+"""Constraint values >= -this count as satisfied."""
+
+_WORKER: dict = {"scenarios": {}, "pool": None}
+
+
+class EvaluationError(RuntimeError):
+    """An evaluation could not be attempted at all (an environment fault, not a bad design)."""
+
+
+def _canonical(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def task_key(fmu_hashes: dict, evaluation_raw: dict, metrics: dict, parameters: dict) -> str:
+    """Cache key of an evaluation.
+
+    The sha256 over the FMU hashes, the evaluation scenario, the objective and constraint
+    definitions and the full parameter set (floats by their exact repr).
+    """
+    params = {k: repr(float(v)) if isinstance(v, float) else v for k, v in parameters.items()}
+    blob = _canonical({"fmus": fmu_hashes, "evaluation": evaluation_raw, "metrics": metrics,
+                       "parameters": params})
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def make_task(problem, parameters: dict, fmu_hashes: dict) -> dict:
+    """The picklable task of one evaluation of ``problem`` at ``parameters``."""
+    ev = problem.evaluation
+    metrics = {"objective": list(problem.objective), "constraints": list(problem.constraints)}
+    raw = ev.raw
+    portable = copy.deepcopy(raw)  # the key does not depend on where the FMU files are
+    for inst in portable["instances"].values():
+        inst["fmu"] = ""
+    return {"key": task_key(fmu_hashes, portable, metrics, parameters), "raw": raw,
+            "fmu_files": dict(problem.fmu_files), "source": str(ev.source),
+            "parameters": dict(parameters), "fmu_hashes": fmu_hashes, **metrics}
+
+
+def _scenario(task):
+    from .scenario import parse_scenario
+
+    skey = hashlib.sha256(_canonical(task["raw"]).encode()).hexdigest()
+    cache = _WORKER["scenarios"]
+    if skey not in cache:
+        cache[skey] = parse_scenario(task["raw"], task["source"],
+                                     resolve_fmu=task["fmu_files"].__getitem__)
+    return cache[skey]
+
+
+def _pool():
+    from .fmi import InstancePool
+
+    if _WORKER["pool"] is None:
+        _WORKER["pool"] = InstancePool()
+    return _WORKER["pool"]
+
+
+def _check_fmus(scenario, hashes: dict) -> None:
+    from .fmi import FmuUnit
+
+    for name, inst in scenario.instances.items():
+        sha = FmuUnit.load(inst.fmu).sha256
+        if hashes.get(name) not in (None, sha):
+            raise EvaluationError(
+                f"worker {socket.gethostname()}:{os.getpid()}: instance {name!r}: {inst.fmu} "
+                f"has sha256 {sha[:12]}..., the client's has {hashes[name][:12]}... (workers "
+                f"need the same FMU files at the same paths)")
+
+
+def _static_constraints(scenario, constraints) -> dict[str, float]:
+    """Constraints that are properties of the parameters (no simulation needed)."""
+    from slewgear.objectives import (
+        closed_loop_spectral_abscissa,
+        convexity_margin,
+        ratio_margin,
+    )
+
+    from .reference_run import _component
+
+    out = {}
+    loop = None
+    for c in constraints:
+        kind = c["type"]
+        if kind == "min_ratio":
+            out[c["name"]] = ratio_margin(_component(scenario, c["drive"]).gear, c["minimum"])
+        elif kind == "convex":
+            out[c["name"]] = convexity_margin(_component(scenario, c["drive"]).gear) - c["margin"]
+        elif kind == "stable":
+            if loop is None:
+                from slewgear.assembly import closed_loop_from_components
+
+                roles = scenario.reference
+                loop, _ = closed_loop_from_components(
+                    _component(scenario, roles["beam"]),
+                    [_component(scenario, d) for d in roles["drives"]],
+                    _component(scenario, roles["controller"]))
+            span = min(g.theta_max for g in loop.gears)
+            angles = np.linspace(0.0, span, int(c["angles"]))
+            abscissa = closed_loop_spectral_abscissa(loop.structure, loop.gain, loop.gears,
+                                                     loop.motors, angles=angles)
+            out[c["name"]] = -abscissa - c["margin"]
+    return out
+
+
+def _index(t, when) -> int:
+    k = int(np.argmin(np.abs(np.asarray(t) - when)))
+    return k
+
+
+def objective_terms(t, data: dict, terms) -> dict[str, float]:
+    """Value of every objective term (unweighted) on a trajectory.
+
+    Parameters
+    ----------
+    t : ndarray
+        Communication points [s].
+    data : dict
+        ``"instance.variable" -> values``.
+    terms : sequence of dict
+        Objective terms of a :class:`~orchestrator.design_problem.DesignProblem`.
+    """
+    from slewgear.objectives import modal_ise, peak_abs, settling_time, weighted_squared_error
+
+    out = {}
+    for term in terms:
+        kind = term["type"]
+        if kind == "point":
+            k = _index(t, term["time"])
+            entries = term["terms"]
+            out[term["name"]] = weighted_squared_error(
+                [data[e["signal"]][k] for e in entries], [e["target"] for e in entries],
+                [e["weight"] for e in entries], term["scale"])
+        elif kind == "modal_ise":
+            out[term["name"]] = modal_ise(t, [data[s] for s in term["signals"]])
+        elif kind == "peak":
+            out[term["name"]] = peak_abs(data[term["signal"]])
+        elif kind == "settling_time":
+            ts = settling_time(t, data[term["signal"]], term["target"], term["band"])
+            out[term["name"]] = float(t[-1] - t[0]) if not np.isfinite(ts) else ts
+    return out
+
+
+def constraint_values(t, data: dict, constraints) -> dict[str, float]:
+    """Trajectory constraints (feasible when >= 0)."""
+    out = {}
+    for c in constraints:
+        kind = c["type"]
+        if kind == "signal_bounds":
+            v = np.asarray(data[c["signal"]])
+            if "time" in c:
+                lo = hi = float(v[_index(t, c["time"])])
+            else:
+                lo, hi = float(np.min(v)), float(np.max(v))
+            if "lower" in c:
+                out[f"{c['name']}.lower"] = lo - c["lower"]
+            if "upper" in c:
+                out[f"{c['name']}.upper"] = c["upper"] - hi
+        elif kind == "final_angle":
+            v = np.asarray(data[c["signal"]])
+            k = _index(t, c["time"]) if "time" in c else len(v) - 1
+            out[c["name"]] = c["tolerance"] - abs(float(v[k]) - c["target"])
+    return out
+
+
+def _order(task, values: dict) -> dict:
+    """Constraint values in the problem's order (missing ones are NaN)."""
+    names = []
+    for c in task["constraints"]:
+        if c["type"] == "signal_bounds":
+            names += [f"{c['name']}.{w}" for w in ("lower", "upper") if w in c]
+        else:
+            names.append(c["name"])
+    return {n: float(values.get(n, np.nan)) for n in names}
+
+
+def evaluate(task: dict) -> dict:
+    """Run one evaluation (on a worker) and return its record.
+
+    Parameters
+    ----------
+    task : dict
+        From :func:`make_task`.
+
+    Returns
+    -------
+    dict
+        ``key``, ``status``, ``message``, ``objective`` (None when not simulated),
+        ``terms``, ``constraints`` (name -> value, feasible when >= 0), ``feasible``,
+        ``wall_time`` [s], ``worker``, ``fmi`` (instantiations and reuses of this worker).
+
+    Raises
+    ------
+    EvaluationError
+        Only for environment faults (see the module docstring).
+    """
+    from slewgear.params import ParameterError
+
+    from .fmi import CoSimulationError
+    from .master import Master
+    from .scenario import ScenarioError
+
+    start = time.perf_counter()
+    rec = {"key": task["key"], "status": "ok", "message": "", "objective": None, "terms": {},
+           "constraints": {}, "feasible": False,
+           "worker": f"{socket.gethostname()}:{os.getpid()}"}
+    base = _scenario(task)
+    _check_fmus(base, task["fmu_hashes"])
+    pool = _pool()
+    values = {}
+    try:
+        sc = base.with_parameters(task["parameters"])
+        values.update(_static_constraints(sc, task["constraints"]))
+        result = Master(sc, pool=pool).run()
+        if not result.complete:
+            rec["status"], rec["message"] = "failed", result.message
+        else:
+            finite = all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP
+                         for v in result.data.values())
+            if not finite:
+                bad = next(k for k, v in result.data.items()
+                           if not (np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP))
+                rec["status"] = "diverged"
+                rec["message"] = f"{bad} left the finite range (|value| > {BLOW_UP:g} or NaN)"
+            else:
+                terms = objective_terms(result.t, result.data, task["objective"])
+                rec["terms"] = terms
+                rec["objective"] = float(sum(term["weight"] * terms[term["name"]]
+                                             for term in task["objective"]))
+                values.update(constraint_values(result.t, result.data, task["constraints"]))
+    except (ScenarioError, ParameterError) as exc:
+        rec["status"], rec["message"] = "infeasible", f"parameters refused: {exc}"
+    except (CoSimulationError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        rec["status"], rec["message"] = "failed", f"{type(exc).__name__}: {exc}"
+    rec["constraints"] = _order(task, values)
+    cons = list(rec["constraints"].values())
+    satisfied = all(np.isfinite(v) and v >= -FEASIBILITY_TOLERANCE for v in cons)
+    rec["feasible"] = rec["status"] == "ok" and satisfied
+    if rec["status"] == "ok" and not satisfied:
+        rec["status"] = "infeasible"
+        violated = [n for n, v in rec["constraints"].items()
+                    if not (np.isfinite(v) and v >= -FEASIBILITY_TOLERANCE)]
+        rec["message"] = "violated: " + ", ".join(violated)
+    rec["wall_time"] = time.perf_counter() - start
+    rec["fmi"] = {"instantiated": pool.instantiated, "reused": pool.reused}
+    return rec

@@ -1,0 +1,227 @@
+"""``orchestrate optimize``: the integrated design loop from the command line.
+
+Exit codes: 0 a feasible design was found (``DIR/optimized.json`` written), 1 none was found or
+an evaluation could not be attempted (environment fault), 2 bad input (scenario problems, an
+existing log without ``--resume``), 130 interrupted (the log keeps every completed
+evaluation; ``--resume`` continues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["optimize_main"]
+
+_EPILOG = """\
+files in DIR:
+  evaluations.jsonl  every completed evaluation, one JSON line each (design, parameters,
+                     objective, constraints, status, message, wall time, worker), durable
+                     before the optimiser sees it
+  problem.json       fingerprint of the problem; --resume refuses a log of another problem
+  optimized.json     the best feasible design as a scenario for 'orchestrate run'
+  report.md          result, design variables, constraints, cases table, plots
+  result.json        the same numbers for scripts
+  cases.csv          cases (the scenario's, the start, the optimised) over the experiment
+  fig6_slew.png / fig7_slew.png, history.png
+
+resuming: after a crash or kill -9 run the same command with --resume. The optimiser replays
+the points it visited from the log (no re-simulation) and continues; evaluations that were in
+flight are run again, completed ones are never duplicated.
+
+examples:
+  orchestrate optimize scenarios/single_beam_optimize.json --out out/opt1
+  orchestrate optimize scenarios/single_beam_optimize.json --out out/opt1 --resume
+  orchestrate optimize scenarios/two_beam_optimize.json --scheduler tcp://10.0.0.5:8786
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="orchestrate optimize",
+        description="Tune FMU parameters (gear law, regulator gains or LQR weights) by "
+                    "co-simulation: the scenario's 'optimize' section names the design "
+                    "variables, the objective and the constraints. Evaluations run in "
+                    "parallel on Dask distributed.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", help="scenario JSON file with an 'optimize' section")
+    p.add_argument("--out", metavar="DIR",
+                   help="output directory (default: the scenario's output_dir)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from DIR/evaluations.jsonl instead of refusing to touch it")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use a running Dask scheduler (its workers need slewgear and the FMU "
+                        "files at the same paths) instead of a local cluster")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="local cluster size (default: one worker per core); 0 evaluates in "
+                        "this process without Dask")
+    p.add_argument("--method", choices=["SLSQP", "trust-constr", "differential_evolution"],
+                   help="override optimize.algorithm.method")
+    p.add_argument("--max-evaluations", type=int, metavar="N",
+                   help="override optimize.algorithm.max_evaluations (distinct designs)")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip the case simulations, plots and report (optimized.json and "
+                        "result.json are still written)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _fingerprint(problem) -> dict:
+    blob = json.dumps({"evaluation": problem.evaluation.raw,
+                       "variables": [dataclasses.asdict(v) for v in problem.variables],
+                       "objective": list(problem.objective),
+                       "constraints": list(problem.constraints),
+                       "regulator": problem.regulator}, sort_keys=True)
+    return {"scenario": str(problem.scenario.source),
+            "sha256": hashlib.sha256(blob.encode()).hexdigest()}
+
+
+def _check_fingerprint(out: Path, problem, resume: bool) -> str | None:
+    from .results import atomic_write_text
+
+    path = out / "problem.json"
+    mine = _fingerprint(problem)
+    if path.exists() and resume:
+        theirs = json.loads(path.read_text(encoding="utf-8"))
+        if theirs.get("sha256") != mine["sha256"]:
+            return (f"{out}: --resume: the log there belongs to another problem "
+                    f"({theirs.get('scenario')}); choose another --out")
+        return None
+    atomic_write_text(path, json.dumps(mine, indent=2) + "\n")
+    return None
+
+
+def _simulate_cases(client, problem, result, progress: bool) -> dict:
+    from .design_problem import resolved_raw
+    from .optimize_report import simulate_case
+
+    sc = problem.scenario
+    scenario_raw, fmu_files = resolved_raw(sc)
+    scenario_raw.pop("cases", None)
+    raw = {"scenario": scenario_raw, "fmu_files": fmu_files,
+           "objective": list(problem.objective)}
+    cases = dict(sc.cases)
+    cases["start"] = problem.parameters(problem.design(problem.x0()))
+    if result.best is not None:
+        cases["optimized"] = result.best["parameters"]
+    src = str(sc.source)
+    if client is None:
+        return {name: simulate_case(raw, src, ov) for name, ov in cases.items()}
+    from distributed import as_completed
+
+    futures = {client.submit(simulate_case, raw, src, ov, pure=False): name
+               for name, ov in cases.items()}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(futures), desc="report: cases over the experiment", unit="case")
+    out = {}
+    try:
+        for fut in as_completed(list(futures)):
+            out[futures[fut]] = fut.result()
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return {name: out[name] for name in cases}
+
+
+def optimize_main(argv=None) -> int:
+    """Run ``orchestrate optimize``; see ``--help``."""
+    from .design_problem import design_problem
+    from .evaluation import EvaluationError
+    from .evaluation_log import EvaluationLog, LogError
+    from .optimize_report import optimized_scenario, write_report
+    from .optimizer import Evaluator, optimize, start_client
+    from .scenario import ScenarioError, load_scenario
+
+    args = _parser().parse_args(argv)
+    try:
+        problem = design_problem(load_scenario(args.scenario))
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    changes = {}
+    if args.method:
+        changes["method"] = args.method
+    if args.max_evaluations is not None:
+        if args.max_evaluations < 1:
+            print("--max-evaluations: expected a whole number >= 1 but found "
+                  f"{args.max_evaluations}", file=sys.stderr)
+            return 2
+        changes["max_evaluations"] = args.max_evaluations
+    if changes:
+        problem = dataclasses.replace(problem, **changes)
+    if args.workers is not None and args.workers < 0:
+        print(f"--workers: expected a whole number >= 0 but found {args.workers}",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else problem.scenario.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        log = EvaluationLog.open(out / "evaluations.jsonl", args.resume)
+    except LogError as exc:
+        print(f"orchestrate optimize: {exc}", file=sys.stderr)
+        return 2
+    client = bar = None
+    try:
+        problem_msg = _check_fingerprint(out, problem, args.resume)
+        if problem_msg:
+            print(f"orchestrate optimize: {problem_msg}", file=sys.stderr)
+            return 2
+        if args.workers != 0:
+            try:
+                client = start_client(args.scheduler, args.workers)
+            except OSError as exc:
+                print(f"orchestrate optimize: --scheduler {args.scheduler}: cannot connect "
+                      f"({exc})", file=sys.stderr)
+                return 2
+        if not args.no_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=problem.max_evaluations, desc="evaluations", unit="eval",
+                       mininterval=0.5)
+        evaluator = Evaluator(problem, client, log, bar, problem.max_evaluations)
+        if log.records:
+            print(f"resuming: {len(log.records)} evaluation(s) in {log.path}", file=sys.stderr)
+        try:
+            result = optimize(problem, evaluator)
+        except EvaluationError as exc:
+            print(f"orchestrate optimize: {exc}", file=sys.stderr)
+            return 1
+        if bar is not None:
+            bar.close()
+            bar = None
+        optimized = None
+        if result.best is not None:
+            optimized = optimized_scenario(problem, result.best["parameters"], out)
+        cases = {} if args.no_report else _simulate_cases(client, problem, result,
+                                                               not args.no_progress)
+        extra = {"workers": "in-process" if client is None else
+                 len(client.scheduler_info().get("workers", {}))}
+        write_report(out, problem, result, cases, optimized, extra)
+        best = "none" if result.best is None else f"{result.best['objective']:.6g}"
+        print(f"{problem.scenario.name}: {result.method} {result.status} ({result.message}); "
+              f"objective {result.start.get('objective')!s:.10} -> {best}; "
+              f"{result.evaluations} designs ({result.new} simulated, {result.cached} cached) "
+              f"in {result.wall_time:.1f} s; wrote {out}")
+        return 0 if result.best is not None else 1
+    except KeyboardInterrupt:
+        print(f"\norchestrate optimize: interrupted; {len(log.records)} evaluation(s) are in "
+              f"{log.path}: run again with --resume to continue", file=sys.stderr)
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+        log.close()
+        if client is not None:
+            cluster = client.cluster
+            client.close()
+            if cluster is not None:
+                cluster.close()

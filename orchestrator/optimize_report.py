@@ -1,0 +1,243 @@
+"""What ``orchestrate optimize`` leaves in its output directory besides the log.
+
+* ``optimized.json`` -- the scenario with the best design's parameters, without the
+  ``optimize`` section, checked by the scenario loader before it is written;
+* ``cases.csv`` and ``fig6_slew.png`` / ``fig7_slew.png`` -- the scenario's cases, the start
+  point and the optimised design co-simulated over the full experiment with the scenario's
+  own coupling (like the seed's Figs 6 and 7);
+* ``history.png`` -- objective per evaluation and the best feasible so far;
+* ``result.json`` and ``report.md`` -- the numbers, for machines and for people.
+
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .results import atomic_write_bytes, atomic_write_text
+
+__all__ = ["optimized_scenario", "simulate_case", "case_table", "write_report"]
+
+_DECIMATE_TO = 2000  # points kept per signal for the case plots and tables
+
+
+def optimized_scenario(problem, parameters: dict, out_dir: Path) -> dict:
+    """The raw scenario of the optimised design (loads with :func:`load_scenario`)."""
+    from .scenario import parse_scenario
+
+    sc = problem.scenario.with_parameters(parameters)
+    raw = copy.deepcopy(sc.raw)
+    raw.pop("optimize", None)
+    raw.pop("cases", None)
+    raw["name"] = f"{problem.scenario.name}_optimized"
+    raw["description"] = (f"Optimised design of {problem.scenario.name} "
+                          f"(orchestrate optimize); the parameters set by the optimiser are "
+                          f"{', '.join(sorted(parameters))}.")
+    raw["output_dir"] = str((Path(out_dir) / "run").resolve())
+    for inst in raw["instances"].values():
+        if "fmu" in inst and not str(inst["fmu"]).lower().endswith(".fmu"):
+            continue
+        inst["fmu"] = str((problem.scenario.source.parent / inst["fmu"]).resolve())
+    parse_scenario(copy.deepcopy(raw), Path(out_dir) / "optimized.json")  # must load
+    return raw
+
+
+def simulate_case(raw: dict, source: str, overrides: dict) -> dict:
+    """Co-simulate one case over the scenario's full experiment (runs on a Dask worker).
+
+    Returns
+    -------
+    dict
+        ``status``, ``message``, ``t`` and ``data`` (every recorded signal, decimated to
+        about 2000 points), ``peaks`` (max |signal| over the full-rate run), ``final`` (last
+        value), ``terms`` (the objective terms on this trajectory).
+    """
+    from .evaluation import _pool, objective_terms
+    from .master import Master
+    from .scenario import parse_scenario
+
+    sc = parse_scenario(raw["scenario"], source, resolve_fmu=raw["fmu_files"].__getitem__)
+    sc = sc.with_parameters(overrides)
+    res = Master(sc, pool=_pool()).run()
+    every = max(1, res.t.size // _DECIMATE_TO)
+    out = {"status": res.status, "message": res.message, "t": res.t[::every],
+           "data": {s: v[::every] for s, v in res.data.items()},
+           "peaks": {s: float(np.max(np.abs(v))) for s, v in res.data.items()},
+           "final": {s: float(v[-1]) for s, v in res.data.items()}}
+    try:
+        out["terms"] = objective_terms(res.t, res.data, raw["objective"])
+    except (KeyError, IndexError, ValueError):
+        out["terms"] = {}
+    return out
+
+
+def _plot_signals(problem) -> list[str]:
+    roles = problem.scenario.reference or {}
+    beam = roles.get("beam")
+    outs = list(problem.scenario.outputs)
+    keep = [s for s in outs if beam and s.startswith(beam + ".") and
+            (".theta" in s or ".q[" in s) and "q_dot" not in s]
+    return keep or outs[:6]
+
+
+def case_table(cases: dict, signals: list[str]) -> list[dict]:
+    """Rows ``{"case", signal peaks..., terms...}`` of the simulated cases."""
+    rows = []
+    for name, res in cases.items():
+        row = {"case": name, "status": res["status"]}
+        for s in signals:
+            if ".q[" in s:
+                row[f"peak abs {s}"] = res["peaks"].get(s, math.nan)
+        for s in signals:
+            if ".theta" in s and "theta_dot" not in s:
+                row[f"final {s}"] = res["final"].get(s, math.nan)
+        for k, v in res.get("terms", {}).items():
+            row[k] = v
+        rows.append(row)
+    return rows
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a" if v is None or math.isnan(v) else ("inf" if v > 0 else "-inf")
+    return f"{v:.6g}"
+
+
+def _md_table(rows: list[dict]) -> str:
+    if not rows:
+        return "(none)\n"
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _plot_history(path: Path, history: list[dict], title: str) -> None:
+    from slewgear.figures import _pyplot
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    ids = np.arange(len(history))
+    f = np.array([h["objective"] if h["objective"] is not None else np.nan for h in history],
+                 dtype=float)
+    feas = np.array([h["feasible"] for h in history], dtype=bool)
+    ax.semilogy(ids[feas], f[feas], ".", ms=3, label="feasible")
+    ax.semilogy(ids[~feas], f[~feas], "x", ms=3, color="tab:red", label="infeasible")
+    best = np.minimum.accumulate(np.where(feas & np.isfinite(f), f, np.inf))
+    ok = np.isfinite(best)
+    ax.semilogy(ids[ok], best[ok], "-", color="k", lw=1.2, label="best feasible")
+    ax.set_xlabel("evaluation (request order)")
+    ax.set_ylabel("objective")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def _csv(rows: list[dict]) -> str:
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    out = [",".join(cols)]
+    out += [",".join(_fmt(r.get(c, "")) for c in cols) for r in rows]
+    return "\n".join(out) + "\n"
+
+
+def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dict | None,
+                 extra: dict) -> None:
+    """Write ``result.json``, ``report.md``, ``cases.csv`` and the plots into ``out_dir``."""
+    out_dir = Path(out_dir)
+    signals = _plot_signals(problem)
+    name = problem.scenario.name
+    if optimized_raw is not None:
+        atomic_write_text(out_dir / "optimized.json", json.dumps(optimized_raw, indent=2) + "\n")
+    rows = case_table(cases, signals)
+    if rows:
+        atomic_write_text(out_dir / "cases.csv", _csv(rows))
+        from .plots import plot_results
+
+        runs = {c: (np.asarray(r["t"]), {k: np.asarray(v) for k, v in r["data"].items()})
+                for c, r in cases.items()}
+        figs = plot_results(out_dir, runs, problem.scenario,
+                            f"{name}: cases over the experiment (co-simulation)")
+        extra = dict(extra, figures=", ".join(f.name for f in figs))
+    _plot_history(out_dir / "history.png", result.history, f"{name}: {result.method}")
+    best, start = result.best, result.start
+    summary = {
+        "scenario": str(problem.scenario.source), "method": result.method,
+        "status": result.status, "success": result.success, "message": result.message,
+        "iterations": result.nit, "evaluations": result.evaluations, "simulated": result.new,
+        "cached": result.cached, "wall_time_s": result.wall_time,
+        "start": {k: start.get(k) for k in ("objective", "status", "constraints", "design")},
+        "best": None if best is None else {k: best.get(k) for k in
+                                           ("id", "objective", "status", "constraints",
+                                            "design", "parameters")},
+        "cases": rows, **extra}
+    atomic_write_text(out_dir / "result.json",
+                      json.dumps(summary, indent=2, default=_fmt, allow_nan=False) + "\n")
+
+    md = [f"# Integrated design: {name}", "",
+          f"{problem.scenario.description}", "",
+          "## Result", "",
+          f"- method: {result.method}; status: **{result.status}**; message: {result.message}",
+          f"- iterations: {result.nit}; designs requested: {result.evaluations} "
+          f"({result.new} simulated now, {result.cached} from the cache/log); "
+          f"wall time {result.wall_time:.1f} s",
+          f"- objective: start {_fmt(start.get('objective'))} ({start.get('status')}) -> "
+          f"best feasible {_fmt(None if best is None else best.get('objective'))}", ""]
+    for k, v in extra.items():
+        md.append(f"- {k}: {v}")
+    md += ["", "## Design variables", ""]
+    vrows = []
+    for v in problem.variables:
+        vrows.append({"variable": v.name, "lower": v.lower, "upper": v.upper,
+                      "start": v.start,
+                      "optimum": math.nan if best is None else best["design"][v.name],
+                      "at bound": "" if best is None else (
+                          "lower" if math.isclose(best["design"][v.name], v.lower, rel_tol=1e-6,
+                                                  abs_tol=1e-12) else
+                          "upper" if math.isclose(best["design"][v.name], v.upper,
+                                                  rel_tol=1e-6, abs_tol=1e-12) else "")})
+    md.append(_md_table(vrows))
+    md += ["## Constraints (feasible when >= 0)", ""]
+    crows = [{"constraint": n, "start": start["constraints"].get(n),
+              "optimum": None if best is None else best["constraints"].get(n)}
+             for n in problem.constraint_names()]
+    md.append(_md_table(crows))
+    if rows:
+        md += ["## Cases over the full experiment", "",
+               "Co-simulated with the scenario's own experiment and coupling; objective terms "
+               "evaluated on these trajectories.", "", _md_table(rows)]
+        opt = cases.get("optimized")
+        if opt is not None:
+            red = []
+            for s in signals:
+                if ".q[" not in s or s not in opt["peaks"]:
+                    continue
+                for cname, res in cases.items():
+                    if cname != "optimized" and res["peaks"].get(s):
+                        cut = 100 * (1 - opt["peaks"][s] / res["peaks"][s])
+                        red.append({"signal": s, "against": cname,
+                                    "peak reduction": f"{cut:.1f} %"})
+            md += ["Peak reduction of the optimised design:", "", _md_table(red)]
+        md += [f"![cases]({f})" for f in extra["figures"].split(", ")] + [""]
+    md += ["## History", "", "![history](history.png)", "",
+           "Every evaluation is in `evaluations.jsonl`; `optimized.json` runs with "
+           "`orchestrate run`.", ""]
+    atomic_write_text(out_dir / "report.md", "\n".join(md))

@@ -1,0 +1,362 @@
+"""The outer design loop: scipy.optimize over FMU parameters, evaluations on Dask distributed.
+
+:class:`Evaluator` turns batches of design points into evaluation records: it looks each one up
+in the cache (keyed by FMU hashes, evaluation settings and parameters; filled from the log on
+``--resume``), submits the rest to the Dask cluster in parallel (one co-simulation per task,
+:func:`orchestrator.evaluation.evaluate`), and appends every completed one to the
+:class:`~orchestrator.evaluation_log.EvaluationLog` before the optimiser sees its value.
+
+:func:`optimize` runs the problem's method:
+
+``SLSQP`` (default) and ``trust-constr``
+    Gradient-based, constrained: the modern counterparts of the seed's GRG. Gradients of the
+    objective and of every constraint come from one batch of forward differences (n + 1
+    co-simulations evaluated in parallel), so the optimiser's calls for f, grad f, c and
+    grad c at one point cost one batch.
+``differential_evolution``
+    Global search; the population of each generation is one parallel batch (scipy's
+    ``vectorized`` mode, no polishing).
+
+The optimisers are deterministic given their inputs, so a resumed run replays the same points,
+finds them in the cache and continues where the crashed one stopped.
+
+A design whose evaluation failed or diverged has no objective value: the gradient methods see
+:data:`FAILED_VALUE` and violated constraints (their line search backs off), differential
+evolution sees ``inf``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .evaluation import EvaluationError, evaluate, make_task
+
+__all__ = ["FAILED_VALUE", "BudgetExhausted", "Evaluator", "OptimizeResult", "optimize",
+           "start_client"]
+
+FAILED_VALUE = 1e10
+"""Objective the gradient methods see for a design that could not be simulated."""
+
+
+class BudgetExhausted(Exception):  # noqa: N818 - a signal, not an error
+    """The evaluation budget (``algorithm.max_evaluations``) is used up."""
+
+
+def start_client(scheduler: str | None = None, workers: int | None = None):
+    """A Dask client: to ``scheduler`` if given, else to a new local cluster.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:8786``). Its workers need this package
+        and the FMU files at the same paths.
+    workers : int, optional
+        Local workers (processes, one thread each); default one per core.
+
+    Returns
+    -------
+    distributed.Client
+        ``client.cluster`` is the local cluster when one was started (close both).
+    """
+    import logging
+    import os
+
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler)
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=":0", silence_logs=logging.ERROR)
+    return Client(cluster)
+
+
+def fmu_hashes(scenario) -> dict[str, str]:
+    """sha256 of every instance's FMU file."""
+    return {n: hashlib.sha256(i.fmu.read_bytes()).hexdigest()
+            for n, i in scenario.instances.items()}
+
+
+def _value(rec) -> float:
+    f = rec.get("objective")
+    return math.nan if f is None else float(f)
+
+
+@dataclass
+class Evaluator:
+    """Cached, logged, parallel evaluation of design points.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+        The problem.
+    client : distributed.Client or None
+        Where to run; None evaluates in this process (tests, debugging).
+    log : EvaluationLog
+        Where completed evaluations go; its records pre-fill the cache.
+    progress : tqdm or None
+        Updated per requested evaluation, postfix the best feasible objective.
+    budget : int or None
+        Most distinct designs to request in this run (log replays included).
+    """
+
+    problem: object
+    client: object
+    log: object
+    progress: object = None
+    budget: int | None = None
+    cache: dict = field(default_factory=dict)
+    requested: dict = field(default_factory=dict)  # key -> record, in request order
+    new: int = 0
+    hits: int = 0
+    best: dict | None = None
+
+    def __post_init__(self):
+        self.hashes = fmu_hashes(self.problem.evaluation)
+        for rec in self.log.records:
+            self.cache[rec["key"]] = rec
+
+    def task(self, x) -> dict:
+        """The task of search point ``x``."""
+        design = self.problem.design(x)
+        return make_task(self.problem, self.problem.parameters(design), self.hashes)
+
+    def records(self, points) -> list[dict]:
+        """Records of ``points`` (search coordinates), evaluating the uncached in parallel."""
+        tasks = [self.task(np.asarray(x, dtype=float)) for x in points]
+        fresh = [t["key"] for t in tasks if t["key"] not in self.requested]
+        fresh = list(dict.fromkeys(fresh))
+        if self.budget is not None and len(self.requested) + len(fresh) > self.budget:
+            raise BudgetExhausted(f"evaluation budget of {self.budget} used up")
+        todo = {}
+        for x, t in zip(points, tasks, strict=True):
+            key = t["key"]
+            if key in self.cache or key in todo:
+                continue
+            todo[key] = (x, t)
+        for key in fresh:
+            if key in self.cache:
+                self.hits += 1
+                self._requested(self.cache[key])
+        if todo:
+            self._run(todo)
+        return [self.cache[t["key"]] for t in tasks]
+
+    def _requested(self, rec) -> None:
+        self.requested[rec["key"]] = rec
+        if rec.get("feasible") and (self.best is None or _value(rec) < _value(self.best)):
+            self.best = rec
+        if self.progress is not None:
+            self.progress.update(1)
+            best = "-" if self.best is None else f"{_value(self.best):.6g}"
+            self.progress.set_postfix(best=best, cached=self.hits, refresh=False)
+
+    def _complete(self, x, task, rec) -> None:
+        design = self.problem.design(x)
+        rec = dict(rec)
+        rec["id"] = len(self.log.records)
+        rec["design"] = design
+        rec["x"] = [float(v) for v in x]
+        rec["parameters"] = task["parameters"]
+        rec["time"] = _time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        self.log.append(rec)
+        self.cache[rec["key"]] = rec
+        self.new += 1
+        self._requested(rec)
+
+    def _run(self, todo) -> None:
+        if self.client is None:
+            for x, t in todo.values():
+                self._complete(x, t, evaluate(t))
+            return
+        from distributed import as_completed
+
+        futures = {}
+        for key, (x, t) in todo.items():
+            fut = self.client.submit(evaluate, t, key=f"slewgear-eval-{key[:24]}-{_time.time_ns()}",
+                                     pure=False, retries=0)
+            futures[fut] = (x, t)
+        for fut in as_completed(list(futures)):
+            x, t = futures[fut]
+            try:
+                rec = fut.result()
+            except EvaluationError:
+                for f in futures:
+                    f.cancel()
+                raise
+            except Exception as exc:  # noqa: BLE001 - a worker lost mid-evaluation
+                rec = {"key": t["key"], "status": "failed", "objective": None, "terms": {},
+                       "constraints": {}, "feasible": False, "wall_time": math.nan,
+                       "message": f"worker failed: {type(exc).__name__}: {exc}"}
+            self._complete(x, t, rec)
+
+    # -- what the optimisers see ---------------------------------------------------------------
+    def f(self, rec) -> float:
+        """Objective for the gradient methods (:data:`FAILED_VALUE` if not simulated)."""
+        v = _value(rec)
+        return FAILED_VALUE if not math.isfinite(v) else v
+
+    def c(self, rec) -> np.ndarray:
+        """Constraint values (>= 0 feasible); -1 where unknown."""
+        names = self.problem.constraint_names()
+        vals = [rec.get("constraints", {}).get(n, math.nan) for n in names]
+        return np.array([-1.0 if v is None or not math.isfinite(v) else v for v in vals])
+
+
+@dataclass
+class OptimizeResult:
+    """Outcome of :func:`optimize`, in the manner of scipy's OptimizeResult.
+
+    Attributes
+    ----------
+    success : bool
+        The method reported success and a feasible design was found.
+    status : str
+        ``"converged"``, ``"not converged"``, ``"budget"`` (budget used up) or ``"no feasible
+        design"``.
+    message : str
+        The method's message, or why it stopped.
+    best : dict or None
+        Record of the best feasible evaluation.
+    start : dict
+        Record of the start point.
+    nit : int or None
+        Iterations of the method.
+    evaluations : int
+        Distinct designs requested in this run.
+    new, cached : int
+        Of which simulated in this run / taken from the cache.
+    wall_time : float
+        [s].
+    method : str
+        The method.
+    """
+
+    success: bool
+    status: str
+    message: str
+    best: dict | None
+    start: dict
+    nit: int | None
+    evaluations: int
+    new: int
+    cached: int
+    wall_time: float
+    method: str
+    history: list = field(default_factory=list)
+
+
+def _fd_points(problem, x):
+    lb, ub = np.array(problem.bounds()).T
+    h = problem.fd_step * (ub - lb)
+    steps = np.where(x + h <= ub, h, -h)
+    pts = [x]
+    for i in range(x.size):
+        xp = x.copy()
+        xp[i] += steps[i]
+        pts.append(xp)
+    return pts, steps
+
+
+def _gradient_fns(ev, problem, scale: float):
+    """f, grad f, c, grad c for scipy; f divided by ``scale`` (its magnitude at the start).
+
+    SLSQP starts from an identity Hessian: with the seed's Omega = 1e4 an unscaled objective
+    makes the first step jump to a corner of the box.
+    """
+    def fun(x):
+        return ev.f(ev.records([x])[0]) / scale
+
+    def batch(x):
+        pts, steps = _fd_points(problem, np.asarray(x, dtype=float))
+        recs = ev.records(pts)
+        f0, c0 = ev.f(recs[0]), ev.c(recs[0])
+        g = np.array([(ev.f(r) - f0) / s for r, s in zip(recs[1:], steps, strict=True)]) / scale
+        J = np.array([(ev.c(r) - c0) / s for r, s in zip(recs[1:], steps, strict=True)]).T
+        return g, J
+
+    def jac(x):
+        return batch(x)[0]
+
+    def cons(x):
+        return ev.c(ev.records([x])[0])
+
+    def cons_jac(x):
+        return batch(x)[1]
+
+    return fun, jac, cons, cons_jac
+
+
+def optimize(problem, evaluator: Evaluator) -> OptimizeResult:
+    """Run the problem's method with ``evaluator``.
+
+    Returns
+    -------
+    OptimizeResult
+        Also when the budget runs out. Exceptions other than the budget (an environment
+        fault, Ctrl-C) propagate; the log keeps every completed evaluation.
+    """
+    from scipy import optimize as so
+
+    start = _time.perf_counter()
+    x0 = problem.x0()
+    lb, ub = np.array(problem.bounds()).T
+    start_rec = evaluator.records([x0])[0]
+    method = problem.method
+    opts = dict(problem.options)
+    nit, message, converged = None, "", False
+    n_con = len(problem.constraint_names())
+    try:
+        if method in ("SLSQP", "trust-constr"):
+            f0 = _value(start_rec)
+            scale = abs(f0) if math.isfinite(f0) and f0 != 0 else 1.0
+            fun, jac, cons, cons_jac = _gradient_fns(evaluator, problem, scale)
+            if method == "SLSQP":
+                constraints = ([{"type": "ineq", "fun": cons, "jac": cons_jac}]
+                               if n_con else [])
+                res = so.minimize(fun, x0, jac=jac, method="SLSQP", bounds=so.Bounds(lb, ub),
+                                  constraints=constraints, options=opts)
+            else:
+                constraints = ([so.NonlinearConstraint(cons, 0.0, np.inf, jac=cons_jac,
+                                                       hess=so.BFGS())] if n_con else [])
+                res = so.minimize(fun, x0, jac=jac, hess=so.BFGS(), method="trust-constr",
+                                  bounds=so.Bounds(lb, ub), constraints=constraints,
+                                  options=opts)
+            nit, message, converged = int(getattr(res, "nit", 0)), str(res.message), res.success
+        elif method == "differential_evolution":
+            def fvec(X):
+                recs = evaluator.records(list(np.atleast_2d(X.T)))
+                return np.array([_value(r) if math.isfinite(_value(r)) else np.inf
+                                 for r in recs])
+
+            def cvec(X):
+                recs = evaluator.records(list(np.atleast_2d(X.T)))
+                return np.array([evaluator.c(r) for r in recs]).T
+
+            kw = {"maxiter": 20, "popsize": 5, "tol": 1e-3}
+            kw.update(opts)
+            constraints = (so.NonlinearConstraint(cvec, 0.0, np.inf),) if n_con else ()
+            res = so.differential_evolution(
+                fvec, list(zip(lb, ub, strict=True)), constraints=constraints, x0=x0,
+                vectorized=True, updating="deferred", polish=False, rng=problem.seed, **kw)
+            nit, message, converged = int(res.nit), str(res.message), bool(res.success)
+        else:  # the schema admits no other
+            raise ValueError(f"algorithm.method: unknown method {method!r}")
+        status = "converged" if converged else "not converged"
+    except BudgetExhausted as exc:
+        status, message = "budget", str(exc)
+    best = evaluator.best
+    if best is None:
+        status = "no feasible design"
+    history = [{"id": r.get("id"), "objective": _value(r), "feasible": bool(r.get("feasible")),
+                "status": r.get("status")} for r in evaluator.requested.values()]
+    return OptimizeResult(
+        success=bool(converged and best is not None), status=status, message=message,
+        best=best, start=start_rec, nit=nit, evaluations=len(evaluator.requested),
+        new=evaluator.new, cached=evaluator.hits, wall_time=_time.perf_counter() - start,
+        method=method, history=history)
