@@ -1,0 +1,376 @@
+"""The integrated-design optimiser: problem checks, evaluations, Dask, the log and --resume.
+
+Budgets are small: each evaluation here is a co-simulation of 0.1 s (single beam, implicit
+coupling at 1 ms, about 0.2 s of wall time).
+"""
+
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.design_problem import design_problem
+from orchestrator.evaluation import make_task
+from orchestrator.evaluation import evaluate as run_evaluation
+from orchestrator.evaluation_log import EvaluationLog
+from orchestrator.fmi import InstancePool
+from orchestrator.master import Master
+from orchestrator.optimizer import Evaluator, fmu_hashes, optimize
+from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario
+from slewgear import paper
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "scenarios" / "single_beam_optimize.json"
+T_K = 0.1
+TRUE_GAINS = {"controller.G[1,1]": -0.8944, "controller.G[1,5]": -1.1315}  # Table 2b
+
+
+def small_raw(tmp_path, **optimize_changes):
+    """Table 3's problem cut down: 0.1 s evaluations, a 0.3 s report, gains G11 and G15."""
+    raw = json.loads(SHIPPED.read_text())
+    raw["experiment"]["stop"] = 0.3
+    raw["output_dir"] = str(tmp_path / "out")
+    opt = raw["optimize"]
+    opt["variables"] = [
+        {"name": "controller.G[1,1]", "lower": -2.0, "upper": -0.2, "start": -0.5},
+        {"name": "controller.G[1,5]", "lower": -2.0, "upper": -0.2, "start": -1.6}]
+    opt["objective"][0]["time"] = T_K
+    opt["constraints"] = [{"type": "min_ratio", "drive": "drive", "minimum": 0.1},
+                          {"type": "stable"}]
+    opt["evaluation"] = {"step": 0.001, "coupling": {"algorithm": "implicit"}}
+    opt["algorithm"] = {"method": "SLSQP", "options": {"maxiter": 40, "ftol": 1e-12}}
+    opt.update(optimize_changes)
+    return raw
+
+
+def write(tmp_path, raw, name="problem.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps(raw))
+    return path
+
+
+def problem_of(raw, built_fmus, tmp_path):
+    return design_problem(parse_scenario(copy.deepcopy(raw), tmp_path / "p.json",
+                                         resolve_fmu=built_fmus.__getitem__))
+
+
+def states_at(problem, params, t):
+    """theta and theta_dot of the evaluation scenario at t for the given parameters."""
+    res = Master(problem.evaluation.with_parameters(params)).run()
+    k = int(round((t - res.t[0]) / problem.evaluation.coupling.step))
+    return res.data["beam.theta"][k], res.data["beam.theta_dot"][k]
+
+
+@pytest.fixture
+def fmu_env(built_fmus, monkeypatch):
+    """Built-in model names resolve to the session's FMUs, in this process and children."""
+    import orchestrator.build
+
+    directory = Path(next(iter(built_fmus.values()))).parent
+    monkeypatch.setenv("SLEWGEAR_FMU_DIR", str(directory))
+    monkeypatch.setattr(orchestrator.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    return directory
+
+
+def target_problem(tmp_path, built_fmus, t_k=T_K):
+    """The 2-variable problem whose optimum is known: hit Table 2b's own theta(t_k) and
+    theta_dot(t_k) from a different start.
+
+    At t_k = 0.1 s both states depend almost only on the first command G11 * pi/2 (a long,
+    flat valley); by 0.3 s the rate gain has shaped them and the optimum is well defined.
+    """
+    raw = small_raw(tmp_path)
+    raw["optimize"]["objective"][0]["time"] = t_k
+    p = problem_of(raw, built_fmus, tmp_path)
+    th, thd = states_at(p, TRUE_GAINS, t_k)
+    raw["optimize"]["objective"] = [{"type": "point", "time": t_k, "scale": 1e4, "terms": [
+        {"signal": "beam.theta", "target": float(th), "weight": 1.0},
+        {"signal": "beam.theta_dot", "target": float(thd), "weight": 1.0}]}]
+    return raw
+
+
+# -- the problem --------------------------------------------------------------------------------
+def test_shipped_problems_load_with_table3_start(fmu_env):
+    p = design_problem(load_scenario(SHIPPED))
+    assert p.names[:2] == ["drive.c1", "drive.c2"] and len(p.names) == 10
+    start = p.design(p.x0())
+    assert start["drive.c1"] == 0.153083 and start["drive.c2"] == 1.81478
+    assert start["controller.G[1,2]"] == pytest.approx(-19.0884)
+    assert p.evaluation.stop == pytest.approx(0.6)  # t_k of Table 3
+    assert p.constraint_names() == ["min_ratio:drive", "signal_bounds:controller.E.lower",
+                                    "signal_bounds:controller.E.upper", "stable"]
+    convex = design_problem(load_scenario(ROOT / "scenarios" / "single_beam_optimize_convex.json"))
+    assert "convex:drive" in convex.constraint_names()
+    two = design_problem(load_scenario(ROOT / "scenarios" / "two_beam_optimize.json"))
+    assert len(two.names) == 28 and two.evaluation.stop == pytest.approx(0.64)
+
+
+def test_search_coordinates_are_normalised_and_exact_at_the_bounds(fmu_env, tmp_path,
+                                                                   built_fmus):
+    raw = small_raw(tmp_path)
+    raw["optimize"]["variables"].append({"name": "drive.c2", "lower": 0.5, "upper": 50.0,
+                                         "start": 5.0, "scale": "log"})
+    p = problem_of(raw, built_fmus, tmp_path)
+    assert p.bounds() == [(0.0, 1.0)] * 3
+    x0 = p.x0()
+    assert x0[2] == pytest.approx(0.5)  # log10(5) halfway between log10(0.5) and log10(50)
+    d = p.design([0.0, 1.0, 1.0])
+    assert d == {"controller.G[1,1]": -2.0, "controller.G[1,5]": -0.2, "drive.c2": 50.0}
+
+
+def test_every_problem_of_the_optimize_section_is_listed_with_its_path(fmu_env, tmp_path,
+                                                                       built_fmus):
+    raw = small_raw(tmp_path)
+    opt = raw["optimize"]
+    opt["variables"] = [
+        {"name": "drive.c9", "lower": 0, "upper": 1},                       # unknown
+        {"name": "drive.c1", "lower": 0.3, "upper": 0.2},                    # order
+        {"name": "drive.c2", "lower": 1, "upper": 2, "start": 3},            # start outside
+        {"name": "drive.gear_law", "lower": 0, "upper": 1},                  # Integer
+        {"name": "beam.theta", "lower": 0, "upper": 1},                      # an output
+        {"name": "lqr.Q[1]", "lower": 1, "upper": 2},                        # no regulator
+        {"name": "controller.G[1,2]", "lower": -1, "upper": 1, "start": 0.5, "scale": "log"}]
+    opt["objective"] = [{"type": "point", "time": 0.1005, "terms": [
+        {"signal": "beam.thetta", "weight": 1}]}]
+    opt["constraints"] = [{"type": "min_ratio", "drive": "beam", "minimum": 0.1},
+                          {"type": "signal_bounds", "signal": "controller.E"}]
+    with pytest.raises(ScenarioError) as err:
+        problem_of(raw, built_fmus, tmp_path)
+    paths = [p.path for p in err.value.problems]
+    text = str(err.value)
+    assert paths == ["$.optimize.variables[0].name", "$.optimize.variables[1].upper",
+                     "$.optimize.variables[2].start", "$.optimize.variables[3].name",
+                     "$.optimize.variables[4].name", "$.optimize.variables[5].name",
+                     "$.optimize.variables[6].lower", "$.optimize.objective[0].time",
+                     "$.optimize.objective[0].terms[0].signal",
+                     "$.optimize.constraints[0].drive", "$.optimize.constraints[1]"], text
+    assert "c1, c2" in text  # the unknown variable's message lists the parameters
+    assert "communication grid" in text and "did you mean 'theta'" in text
+
+
+def test_schema_rejects_a_misspelt_field_with_a_hint(fmu_env, tmp_path, capsys):
+    raw = small_raw(tmp_path)
+    raw["optimize"]["objective"][0]["wieght"] = 2
+    assert main(["optimize", str(write(tmp_path, raw)), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "$.optimize.objective[0].wieght" in err and "did you mean 'weight'" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_lqr_weights_parametrisation_gives_the_table2b_gain(fmu_env, tmp_path, built_fmus):
+    raw = small_raw(tmp_path, regulator={
+        "controller": "controller", "Q": np.diag(paper.TABLE2A_Q).tolist(),
+        "R": np.diag(paper.TABLE2A_R).tolist()})
+    raw["optimize"]["variables"] = [
+        {"name": "lqr.Q[1]", "lower": 1.0, "upper": 1e4, "scale": "log"},
+        {"name": "lqr.R[1]", "lower": 1.0, "upper": 1e4, "scale": "log"}]
+    p = problem_of(raw, built_fmus, tmp_path)
+    params = p.parameters(p.design(p.x0()))
+    G = np.array([[params[f"controller.G[1,{k}]"] for k in range(1, 9)]])
+    np.testing.assert_allclose(G, paper.TABLE2B_G, atol=paper.TABLE2B_TOL)
+    heavier = p.parameters({"lqr.Q[1]": 800.0, "lqr.R[1]": 100.0})
+    assert heavier["controller.G[1,1]"] < G[0, 0]  # more angle weight, stiffer angle gain
+
+
+# -- one evaluation -----------------------------------------------------------------------------
+def test_point_objective_is_the_seed_cost_of_table3(fmu_env):
+    from orchestrator.evaluation import objective_terms
+    from slewgear.objectives import seed_cost_single
+
+    p = design_problem(load_scenario(SHIPPED))
+    e_k = [0.18159, 0.050333, -0.0004777, -0.0000778, 0.53284, -0.01669, -0.00444, 0.00049]
+    names = ["beam.theta", "beam.q[1]", "beam.q[2]", "beam.q[3]", "beam.theta_dot"]
+    values = dict(zip(names, e_k[:5], strict=True))
+    t = np.array([0.0, 0.6])
+    data = {k: np.array([0.0, v]) for k, v in values.items()}
+    terms = objective_terms(t, data, p.objective)
+    assert terms["eq33"] == pytest.approx(seed_cost_single(e_k))
+    assert terms["eq33"] == pytest.approx(42.6998, abs=1e-3)
+
+
+def test_bad_designs_are_records_never_crashes(fmu_env, tmp_path, built_fmus):
+    raw = small_raw(tmp_path)
+    p = problem_of(raw, built_fmus, tmp_path)
+    h = fmu_hashes(p.evaluation)
+    ok = run_evaluation(make_task(p, dict(TRUE_GAINS), h))
+    assert ok["status"] == "ok" and ok["feasible"] and np.isfinite(ok["objective"])
+    # a positive angle gain: the linearised loop is unstable -> infeasible, still simulated
+    unstable = run_evaluation(make_task(p, {"controller.G[1,1]": 0.5}, h))
+    assert unstable["status"] == "infeasible" and unstable["constraints"]["stable"] < 0
+    assert "stable" in unstable["message"]
+    # a gear the drive refuses (N_g < min_ratio): infeasible without simulating
+    refused = run_evaluation(make_task(p, {"drive.c2": 0.01}, h))
+    assert refused["status"] == "infeasible" and refused["objective"] is None
+    assert "min_ratio" in refused["message"]
+    # explicit coupling far above its stability limit (stiff gains of Table 3's start, whose
+    # fastest pole is beyond 2/H): the run blows up -> diverged
+    raw["optimize"]["evaluation"] = {"step": 0.002, "coupling": {"algorithm": "gauss-seidel"}}
+    raw["optimize"]["objective"][0]["time"] = 0.3
+    p2 = problem_of(raw, built_fmus, tmp_path)
+    table3 = [-0.8944, -19.0884, -160.9831, -449.1275, -1.5449, -4.7363, 0.2093, 0.5421]
+    stiff = {f"controller.G[1,{k}]": g for k, g in enumerate(table3, start=1)}
+    div = run_evaluation(make_task(p2, stiff, fmu_hashes(p2.evaluation)))
+    assert div["status"] == "diverged" and not div["feasible"] and div["objective"] is None
+    assert "left the finite range" in div["message"]
+
+
+def test_instance_pool_resets_instead_of_reinstantiating(fmu_env, tmp_path, built_fmus):
+    p = problem_of(small_raw(tmp_path), built_fmus, tmp_path)
+    pool = InstancePool()
+    runs = [Master(p.evaluation.with_parameters(d), pool=pool).run()
+            for d in (TRUE_GAINS, {"controller.G[1,1]": -0.5}, TRUE_GAINS)]
+    fresh = Master(p.evaluation.with_parameters(TRUE_GAINS)).run()
+    assert pool.instantiated == 3 and pool.reused == 6
+    assert all(r.complete for r in runs)
+    np.testing.assert_array_equal(runs[2].data["beam.theta"], fresh.data["beam.theta"])
+    assert not np.array_equal(runs[1].data["beam.theta"], runs[0].data["beam.theta"])
+    pool.close()
+
+
+# -- the loop --------------------------------------------------------------------------------
+def test_two_variable_problem_converges_on_a_two_worker_dask_cluster(fmu_env, tmp_path,
+                                                                     built_fmus):
+    from orchestrator.optimizer import start_client
+
+    raw = target_problem(tmp_path, built_fmus, t_k=0.3)
+    raw["optimize"]["algorithm"]["fd_step"] = 1e-4
+    p = problem_of(raw, built_fmus, tmp_path)
+    log = EvaluationLog.open(tmp_path / "evaluations.jsonl", resume=False)
+    client = start_client(workers=2)
+    try:
+        assert len(client.scheduler_info()["workers"]) == 2
+        result = optimize(p, Evaluator(p, client, log, None, 120))
+    finally:
+        cluster = client.cluster
+        client.close()
+        cluster.close()
+        log.close()
+    assert result.success, result.message
+    found = result.best["design"]
+    assert found["controller.G[1,1]"] == pytest.approx(TRUE_GAINS["controller.G[1,1]"],
+                                                       abs=1e-3)
+    assert found["controller.G[1,5]"] == pytest.approx(TRUE_GAINS["controller.G[1,5]"],
+                                                       abs=1e-3)
+    assert result.best["objective"] < 1e-6 * result.start["objective"]
+    lines = (tmp_path / "evaluations.jsonl").read_text().splitlines()
+    recs = [json.loads(x) for x in lines]
+    assert len(recs) == result.new and [r["id"] for r in recs] == list(range(len(recs)))
+    workers = {r["worker"] for r in recs}
+    assert len(workers) == 2  # both workers did evaluations
+    for w in workers:  # each worker instantiated the 3 FMUs once and reset them afterwards
+        last = [r for r in recs if r["worker"] == w][-1]
+        assert last["fmi"]["instantiated"] == 3 and last["fmi"]["reused"] > 0
+
+
+def test_differential_evolution_runs_in_vectorised_batches(fmu_env, tmp_path, built_fmus):
+    raw = target_problem(tmp_path, built_fmus)
+    raw["optimize"]["algorithm"] = {"method": "differential_evolution", "seed": 3,
+                                    "options": {"maxiter": 2, "popsize": 3}}
+    p = problem_of(raw, built_fmus, tmp_path)
+    log = EvaluationLog.open(tmp_path / "e.jsonl", resume=False)
+    result = optimize(p, Evaluator(p, None, log, None, None))
+    log.close()
+    assert result.best is not None and result.best["feasible"]
+    assert result.best["objective"] <= result.start["objective"]
+    assert result.new == len(log.records) >= 6  # population of 3 x 2 variables, and more
+
+
+def test_cache_and_resume_never_simulate_a_design_twice(fmu_env, tmp_path, built_fmus,
+                                                        capsys):
+    raw = target_problem(tmp_path, built_fmus)
+    raw["optimize"]["algorithm"]["options"] = {"maxiter": 4}
+    path = write(tmp_path, raw)
+    out = tmp_path / "run"
+    args = ["optimize", str(path), "--out", str(out), "--workers", "0", "--no-progress"]
+    assert main(args) == 0
+    lines = (out / "evaluations.jsonl").read_text().splitlines()
+    first = json.loads((out / "result.json").read_text())
+    assert first["simulated"] == len(lines) and first["cached"] == 0
+    # the same design asked twice in one batch is simulated once
+    p = problem_of(raw, built_fmus, tmp_path)
+    log = EvaluationLog.open(tmp_path / "x.jsonl", resume=False)
+    ev = Evaluator(p, None, log, None, None)
+    recs = ev.records([p.x0(), p.x0()])
+    assert recs[0] is recs[1] and ev.new == 1
+    log.close()
+    # without --resume an existing log is refused, and untouched
+    assert main(args) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (out / "evaluations.jsonl").read_text().splitlines() == lines
+    # with --resume the whole optimisation replays from the cache
+    assert main(args + ["--resume"]) == 0
+    again = json.loads((out / "result.json").read_text())
+    assert again["simulated"] == 0 and again["cached"] == first["evaluations"]
+    assert (out / "evaluations.jsonl").read_text().splitlines() == lines
+    assert again["best"]["design"] == first["best"]["design"]
+    # the optimised scenario runs as it is
+    sc = json.loads((out / "optimized.json").read_text())
+    assert "optimize" not in sc and sc["instances"]["controller"]["parameters"]
+    assert main(["run", str(out / "optimized.json"), "--out", str(tmp_path / "r")]) == 0
+    report = (out / "report.md").read_text()
+    assert "## Design variables" in report and "optimized" in report
+    assert (out / "history.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "fig6_slew.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_resume_refuses_the_log_of_another_problem(fmu_env, tmp_path, built_fmus, capsys):
+    raw = target_problem(tmp_path, built_fmus)
+    raw["optimize"]["algorithm"]["max_evaluations"] = 2
+    out = tmp_path / "run"
+    args = ["optimize", "--out", str(out), "--workers", "0", "--no-progress", "--no-report"]
+    main(args + [str(write(tmp_path, raw))])
+    raw["optimize"]["variables"][0]["upper"] = -0.3
+    assert main(args + [str(write(tmp_path, raw, "other.json")), "--resume"]) == 2
+    assert "another problem" in capsys.readouterr().err
+
+
+def test_sigkill_then_resume_keeps_every_completed_evaluation_exactly_once(fmu_env, tmp_path,
+                                                                           built_fmus):
+    raw = target_problem(tmp_path, built_fmus)
+    raw["optimize"]["algorithm"] = {"method": "SLSQP", "options": {"maxiter": 6}}
+    path = write(tmp_path, raw)
+    ref_out, out = tmp_path / "uninterrupted", tmp_path / "killed"
+    base = [sys.executable, "-m", "orchestrator", "optimize", str(path), "--workers", "0",
+            "--no-progress", "--no-report"]
+    env = dict(os.environ)
+    subprocess.run(base + ["--out", str(ref_out)], check=True, env=env, capture_output=True,
+                   timeout=300)
+    reference = [json.loads(x)["key"] for x in
+                 (ref_out / "evaluations.jsonl").read_text().splitlines()]
+    assert len(reference) >= 10
+    proc = subprocess.Popen(base + ["--out", str(out)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    log = out / "evaluations.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if log.exists() and log.read_bytes().count(b"\n") >= 5:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = [json.loads(x)["key"] for x in log.read_text().splitlines() if x.endswith("}")]
+    assert 5 <= len(before) < len(reference)
+    with open(log, "ab") as f:  # as if the kill had cut a line in half
+        f.write(b'{"key": "half-writ')
+    done = subprocess.run(base + ["--out", str(out), "--resume"], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    after = [json.loads(x) for x in log.read_text().splitlines()]
+    keys = [r["key"] for r in after]
+    assert keys[:len(before)] == before  # nothing completed was lost
+    assert len(keys) == len(set(keys))  # nothing was done twice
+    assert sorted(keys) == sorted(reference)  # and the run is the uninterrupted one
+    assert [r["id"] for r in after] == list(range(len(after)))
+    summary = json.loads((out / "result.json").read_text())
+    assert summary["cached"] == len(before)
+    assert summary["best"]["design"] == json.loads(
+        (ref_out / "result.json").read_text())["best"]["design"]
