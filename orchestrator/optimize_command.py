@@ -95,6 +95,11 @@ def _check_fingerprint(out: Path, problem, resume: bool) -> str | None:
     return None
 
 
+def _failed_case(exc) -> dict:
+    return {"status": "failed", "message": f"{type(exc).__name__}: {exc}", "t": [],
+            "data": {}, "peaks": {}, "final": {}, "terms": {}}
+
+
 def _simulate_cases(client, problem, result, progress: bool) -> dict:
     from .design_problem import resolved_raw
     from .optimize_report import simulate_case
@@ -110,7 +115,13 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
         cases["optimized"] = result.best["parameters"]
     src = str(sc.source)
     if client is None:
-        return {name: simulate_case(raw, src, ov) for name, ov in cases.items()}
+        out = {}
+        for name, ov in cases.items():
+            try:
+                out[name] = simulate_case(raw, src, ov)
+            except Exception as exc:  # noqa: BLE001 - as on the cluster
+                out[name] = _failed_case(exc)
+        return out
     from distributed import as_completed
 
     futures = {client.submit(simulate_case, raw, src, ov, pure=False): name
@@ -123,7 +134,10 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
     out = {}
     try:
         for fut in as_completed(list(futures)):
-            out[futures[fut]] = fut.result()
+            try:
+                out[futures[fut]] = fut.result()
+            except Exception as exc:  # noqa: BLE001 - one failed case must not lose the rest
+                out[futures[fut]] = _failed_case(exc)
             if bar is not None:
                 bar.update(1)
     finally:

@@ -284,6 +284,26 @@ def test_differential_evolution_runs_in_vectorised_batches(fmu_env, tmp_path, bu
     assert result.new == len(log.records) >= 6  # population of 3 x 2 variables, and more
 
 
+def test_trust_constr_runs_within_its_budget(fmu_env, tmp_path, built_fmus):
+    raw = target_problem(tmp_path, built_fmus)
+    raw["optimize"]["algorithm"] = {"method": "trust-constr", "max_evaluations": 15}
+    p = problem_of(raw, built_fmus, tmp_path)
+    log = EvaluationLog.open(tmp_path / "e.jsonl", resume=False)
+    result = optimize(p, Evaluator(p, None, log, None, p.max_evaluations))
+    log.close()
+    assert result.status == "budget" and result.evaluations == 15 == len(log.records)
+    assert result.best["objective"] < result.start["objective"]
+
+
+def test_a_worker_that_sees_another_fmu_stops_the_run(fmu_env, tmp_path, built_fmus):
+    from orchestrator.evaluation import EvaluationError
+
+    p = problem_of(small_raw(tmp_path), built_fmus, tmp_path)
+    hashes = dict(fmu_hashes(p.evaluation), beam="0" * 64)
+    with pytest.raises(EvaluationError, match="instance 'beam'.*same paths"):
+        run_evaluation(make_task(p, dict(TRUE_GAINS), hashes))
+
+
 def test_cache_and_resume_never_simulate_a_design_twice(fmu_env, tmp_path, built_fmus,
                                                         capsys):
     raw = target_problem(tmp_path, built_fmus)
