@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .evaluation_log import _jsonable
 from .results import atomic_write_bytes, atomic_write_text
 
 __all__ = ["optimized_scenario", "simulate_case", "case_table", "write_report"]
@@ -190,7 +191,7 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
                                             "design", "parameters")},
         "cases": rows, **extra}
     atomic_write_text(out_dir / "result.json",
-                      json.dumps(summary, indent=2, default=_fmt, allow_nan=False) + "\n")
+                      json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
 
     md = [f"# Integrated design: {name}", "",
           f"{problem.scenario.description}", "",

@@ -5,6 +5,7 @@ coupling at 1 ms, about 0.2 s of wall time).
 """
 
 import copy
+import dataclasses
 import json
 import os
 import signal
@@ -18,8 +19,8 @@ import pytest
 
 from orchestrator.cli import main
 from orchestrator.design_problem import design_problem
-from orchestrator.evaluation import make_task
 from orchestrator.evaluation import evaluate as run_evaluation
+from orchestrator.evaluation import make_task
 from orchestrator.evaluation_log import EvaluationLog
 from orchestrator.fmi import InstancePool
 from orchestrator.master import Master
@@ -114,6 +115,21 @@ def test_shipped_problems_load_with_table3_start(fmu_env):
     assert len(two.names) == 28 and two.evaluation.stop == pytest.approx(0.64)
 
 
+def test_table3_problem_from_its_start_improves_within_a_small_budget(fmu_env, tmp_path):
+    """The shipped problem itself: Table 3's z0, the first gradient step lowers Eq 33 and
+    keeps every constraint (the full run is in docs/reproduction.md)."""
+    p = design_problem(load_scenario(SHIPPED))
+    p = dataclasses.replace(p, max_evaluations=13)
+    log = EvaluationLog.open(tmp_path / "e.jsonl", resume=False)
+    try:
+        result = optimize(p, Evaluator(p, None, log, None, p.max_evaluations))
+    finally:
+        log.close()
+    assert result.start["feasible"] and result.start["objective"] > 100  # ours: 184.4
+    assert result.best["objective"] < 0.95 * result.start["objective"]
+    assert all(v >= 0 for v in result.best["constraints"].values())
+
+
 def test_search_coordinates_are_normalised_and_exact_at_the_bounds(fmu_env, tmp_path,
                                                                    built_fmus):
     raw = small_raw(tmp_path)
@@ -197,6 +213,33 @@ def test_point_objective_is_the_seed_cost_of_table3(fmu_env):
     assert terms["eq33"] == pytest.approx(42.6998, abs=1e-3)
 
 
+def test_trajectory_objectives_and_constraints_on_a_known_signal():
+    from orchestrator.evaluation import constraint_values, objective_terms
+
+    t = np.linspace(0.0, 2.0, 2001)
+    theta = (np.pi / 2) * (1 - np.exp(-3 * t))
+    q = 0.1 * np.exp(-t) * np.sin(20 * t)
+    data = {"b.theta": theta, "b.q[1]": q, "c.E": np.cos(t)}
+    terms = objective_terms(t, data, [
+        {"type": "modal_ise", "name": "ise", "signals": ["b.q[1]"]},
+        {"type": "peak", "name": "peak", "signal": "b.q[1]"},
+        {"type": "settling_time", "name": "ts", "signal": "b.theta", "target": np.pi / 2,
+         "band": 0.02}])
+    # int_0^2 0.01 e^-2t sin^2(20 t) dt = 0.005 (int e^-2t dt - int e^-2t cos(40 t) dt)
+    cos_part = (np.exp(-4) * (-2 * np.cos(80) + 40 * np.sin(80)) + 2) / 1604
+    exact_ise = 0.005 * ((1 - np.exp(-4)) / 2 - cos_part)
+    assert terms["ise"] == pytest.approx(exact_ise, rel=1e-4)  # trapezoidal, 1 ms grid
+    assert terms["peak"] == pytest.approx(np.max(np.abs(q)))
+    assert terms["ts"] == pytest.approx(np.log(50) / 3, abs=2e-3)  # e^-3t = 0.02
+    cons = constraint_values(t, data, [
+        {"type": "final_angle", "name": "fa", "signal": "b.theta", "target": np.pi / 2,
+         "tolerance": 0.01},
+        {"type": "signal_bounds", "name": "E", "signal": "c.E", "lower": -0.5, "upper": 1.0}])
+    assert cons["fa"] == pytest.approx(0.01 - (np.pi / 2) * np.exp(-6))
+    assert cons["E.lower"] == pytest.approx(np.cos(2.0) + 0.5)
+    assert cons["E.upper"] == pytest.approx(0.0)
+
+
 def test_bad_designs_are_records_never_crashes(fmu_env, tmp_path, built_fmus):
     raw = small_raw(tmp_path)
     p = problem_of(raw, built_fmus, tmp_path)
@@ -269,6 +312,30 @@ def test_two_variable_problem_converges_on_a_two_worker_dask_cluster(fmu_env, tm
     for w in workers:  # each worker instantiated the 3 FMUs once and reset them afterwards
         last = [r for r in recs if r["worker"] == w][-1]
         assert last["fmi"]["instantiated"] == 3 and last["fmi"]["reused"] > 0
+
+
+def test_cli_uses_an_existing_scheduler(fmu_env, tmp_path, built_fmus):
+    import logging
+
+    from distributed import LocalCluster
+
+    raw = target_problem(tmp_path, built_fmus)
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                           dashboard_address=":0", silence_logs=logging.ERROR)
+    try:
+        out = tmp_path / "o"
+        code = main(["optimize", str(write(tmp_path, raw)), "--out", str(out), "--scheduler",
+                     cluster.scheduler_address, "--max-evaluations", "4", "--no-report",
+                     "--no-progress"])
+        assert code == 0
+        recs = [json.loads(x) for x in (out / "evaluations.jsonl").read_text().splitlines()]
+        assert len(recs) == 4 and all(r["worker"].split(":")[1] != str(os.getpid())
+                                      for r in recs)
+        summary = json.loads((out / "result.json").read_text())
+        assert summary["status"] == "budget" and summary["workers"] == 1
+        assert len(cluster.scheduler_info["workers"]) == 1  # the CLI left the cluster alone
+    finally:
+        cluster.close()
 
 
 def test_differential_evolution_runs_in_vectorised_batches(fmu_env, tmp_path, built_fmus):
