@@ -18,6 +18,15 @@ from pathlib import Path
 __all__ = ["EvaluationLog", "LogError"]
 
 
+def _lock(fh) -> None:
+    """Exclusive, non-blocking lock on an open file (POSIX; a no-op elsewhere)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        return
+    fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
 class LogError(ValueError):
     """The log file cannot be used (unreadable line in the middle, another problem's log)."""
 
@@ -53,10 +62,10 @@ class EvaluationLog:
         Records already in the file (from :meth:`open`).
     """
 
-    def __init__(self, path: Path, records: list[dict]):
+    def __init__(self, path: Path, records: list[dict], fh):
         self.path = Path(path)
         self.records = records
-        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
+        self._fh = fh
 
     @classmethod
     def open(cls, path: Path, resume: bool) -> EvaluationLog:
@@ -65,15 +74,25 @@ class EvaluationLog:
         Raises
         ------
         LogError
-            If ``path`` exists and ``resume`` is False (nothing is overwritten), or a line
-            other than the last cannot be read.
+            If ``path`` exists and ``resume`` is False (nothing is overwritten), another
+            process holds the file (its lock is held until :meth:`close`), or a line other
+            than the last cannot be read.
         """
         path = Path(path)
         records = []
-        if path.exists():
-            if not resume:
-                raise LogError(f"{path} exists: pass --resume to continue that optimisation, "
-                               f"or choose another --out (nothing was overwritten)")
+        existed = path.exists()
+        if existed and not resume:
+            raise LogError(f"{path} exists: pass --resume to continue that optimisation, "
+                           f"or choose another --out (nothing was overwritten)")
+        fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
+        try:
+            _lock(fh)
+        except OSError:
+            fh.close()
+            raise LogError(f"{path} is being written by another 'orchestrate optimize' "
+                           f"(it holds the file lock); wait for it or choose another --out") \
+                from None
+        if existed:
             data = path.read_bytes()
             lines = data.split(b"\n")
             good = 0  # bytes of complete, readable lines
@@ -95,15 +114,14 @@ class EvaluationLog:
                 records.append(rec)
                 good += len(line) + 1
             if good < len(data):
-                with open(path, "r+b") as fh:
-                    fh.truncate(good)
+                os.ftruncate(fh.fileno(), good)
             elif data and not data.endswith(b"\n"):
-                with open(path, "ab") as fh:
-                    fh.write(b"\n")
+                fh.write("\n")
+                fh.flush()
         for rec in records:
             rec["objective"] = _number(rec.get("objective"))
             rec["constraints"] = {k: _number(v) for k, v in rec.get("constraints", {}).items()}
-        return cls(path, records)
+        return cls(path, records, fh)
 
     def append(self, record: dict) -> None:
         """Write one record as a line and make it durable before returning."""

@@ -409,6 +409,25 @@ def test_cache_and_resume_never_simulate_a_design_twice(fmu_env, tmp_path, built
     assert (out / "fig6_slew.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_log_is_locked_and_a_torn_last_line_is_dropped(tmp_path):
+    from orchestrator.evaluation_log import LogError
+
+    path = tmp_path / "e.jsonl"
+    log = EvaluationLog.open(path, resume=False)
+    log.append({"key": "a", "objective": 1.0, "constraints": {"c": float("nan")}})
+    with pytest.raises(LogError, match="another 'orchestrate optimize'"):
+        EvaluationLog.open(path, resume=True)
+    log.close()
+    with open(path, "a") as f:
+        f.write('{"key": "b", "objec')
+    again = EvaluationLog.open(path, resume=True)
+    assert [r["key"] for r in again.records] == ["a"] and np.isnan(
+        again.records[0]["constraints"]["c"])
+    again.append({"key": "c", "objective": None, "constraints": {}})
+    again.close()
+    assert [json.loads(x)["key"] for x in path.read_text().splitlines()] == ["a", "c"]
+
+
 def test_resume_refuses_the_log_of_another_problem(fmu_env, tmp_path, built_fmus, capsys):
     raw = target_problem(tmp_path, built_fmus)
     raw["optimize"]["algorithm"]["max_evaluations"] = 2
