@@ -80,19 +80,21 @@ def _fingerprint(problem) -> dict:
             "sha256": hashlib.sha256(blob.encode()).hexdigest()}
 
 
-def _check_fingerprint(out: Path, problem, resume: bool) -> str | None:
+def _fingerprint_mismatch(out: Path, problem) -> str | None:
+    path = out / "problem.json"
+    if not path.exists():
+        return None
+    theirs = json.loads(path.read_text(encoding="utf-8"))
+    if theirs.get("sha256") != _fingerprint(problem)["sha256"]:
+        return (f"{out}: --resume: the log there belongs to another problem "
+                f"({theirs.get('scenario')}); choose another --out")
+    return None
+
+
+def _write_fingerprint(out: Path, problem) -> None:
     from .results import atomic_write_text
 
-    path = out / "problem.json"
-    mine = _fingerprint(problem)
-    if path.exists() and resume:
-        theirs = json.loads(path.read_text(encoding="utf-8"))
-        if theirs.get("sha256") != mine["sha256"]:
-            return (f"{out}: --resume: the log there belongs to another problem "
-                    f"({theirs.get('scenario')}); choose another --out")
-        return None
-    atomic_write_text(path, json.dumps(mine, indent=2) + "\n")
-    return None
+    atomic_write_text(out / "problem.json", json.dumps(_fingerprint(problem), indent=2) + "\n")
 
 
 def _failed_case(exc) -> dict:
@@ -177,25 +179,33 @@ def optimize_main(argv=None) -> int:
               file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else problem.scenario.output_dir
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        log = EvaluationLog.open(out / "evaluations.jsonl", args.resume)
-    except LogError as exc:
-        print(f"orchestrate optimize: {exc}", file=sys.stderr)
+    log_path = out / "evaluations.jsonl"
+    if log_path.exists() and not args.resume:
+        print(f"orchestrate optimize: {log_path} exists: pass --resume to continue that "
+              f"optimisation, or choose another --out (nothing was overwritten)",
+              file=sys.stderr)
         return 2
-    client = bar = None
+    mismatch = _fingerprint_mismatch(out, problem) if args.resume else None
+    if mismatch:
+        print(f"orchestrate optimize: {mismatch}", file=sys.stderr)
+        return 2
+    client = bar = log = None
     try:
-        problem_msg = _check_fingerprint(out, problem, args.resume)
-        if problem_msg:
-            print(f"orchestrate optimize: {problem_msg}", file=sys.stderr)
-            return 2
-        if args.workers != 0:
+        if args.workers != 0:  # connect first: a failure leaves nothing behind in DIR
             try:
                 client = start_client(args.scheduler, args.workers)
             except OSError as exc:
-                print(f"orchestrate optimize: --scheduler {args.scheduler}: cannot connect "
-                      f"({exc})", file=sys.stderr)
+                where = (f"--scheduler {args.scheduler}: cannot connect" if args.scheduler
+                         else "cannot start a local Dask cluster")
+                print(f"orchestrate optimize: {where} ({exc})", file=sys.stderr)
                 return 2
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            log = EvaluationLog.open(log_path, args.resume)
+        except LogError as exc:
+            print(f"orchestrate optimize: {exc}", file=sys.stderr)
+            return 2
+        _write_fingerprint(out, problem)
         if not args.no_progress:
             from tqdm import tqdm
 
@@ -227,13 +237,15 @@ def optimize_main(argv=None) -> int:
               f"in {result.wall_time:.1f} s; wrote {out}")
         return 0 if result.best is not None else 1
     except KeyboardInterrupt:
-        print(f"\norchestrate optimize: interrupted; {len(log.records)} evaluation(s) are in "
-              f"{log.path}: run again with --resume to continue", file=sys.stderr)
+        kept = 0 if log is None else len(log.records)
+        print(f"\norchestrate optimize: interrupted; {kept} evaluation(s) are in {log_path}: "
+              f"run again with --resume to continue", file=sys.stderr)
         return 130
     finally:
         if bar is not None:
             bar.close()
-        log.close()
+        if log is not None:
+            log.close()
         if client is not None:
             cluster = client.cluster
             client.close()

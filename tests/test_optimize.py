@@ -338,6 +338,21 @@ def test_cli_uses_an_existing_scheduler(fmu_env, tmp_path, built_fmus):
         cluster.close()
 
 
+def test_an_unreachable_scheduler_is_a_clear_error_and_leaves_nothing(fmu_env, tmp_path,
+                                                                     monkeypatch, capsys):
+    import orchestrator.optimizer
+
+    def refuse(scheduler=None, workers=None):
+        raise OSError(f"Timed out trying to connect to {scheduler}")
+
+    monkeypatch.setattr(orchestrator.optimizer, "start_client", refuse)
+    out = tmp_path / "o"
+    code = main(["optimize", str(write(tmp_path, small_raw(tmp_path))), "--out", str(out),
+                 "--scheduler", "tcp://127.0.0.1:9"])
+    assert code == 2 and not out.exists()
+    assert "--scheduler tcp://127.0.0.1:9: cannot connect" in capsys.readouterr().err
+
+
 def test_differential_evolution_runs_in_vectorised_batches(fmu_env, tmp_path, built_fmus):
     raw = target_problem(tmp_path, built_fmus)
     raw["optimize"]["algorithm"] = {"method": "differential_evolution", "seed": 3,
