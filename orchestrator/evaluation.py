@@ -254,6 +254,8 @@ def evaluate(task: dict) -> dict:
         sc = base.with_parameters(task["parameters"])
         values.update(_static_constraints(sc, task["constraints"]))
         result = Master(sc, pool=pool).run()
+        if isinstance(result.error, KeyboardInterrupt):
+            raise KeyboardInterrupt  # the user's Ctrl-C / SIGTERM, not a bad design
         if not result.complete:
             rec["status"], rec["message"] = "failed", result.message
         else:

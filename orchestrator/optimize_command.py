@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -95,6 +96,40 @@ def _write_fingerprint(out: Path, problem) -> None:
     from .results import atomic_write_text
 
     atomic_write_text(out / "problem.json", json.dumps(_fingerprint(problem), indent=2) + "\n")
+
+
+class _StopRequest:
+    """Ctrl-C and SIGTERM ask the optimiser to stop after the evaluations in flight.
+
+    Raising KeyboardInterrupt at once could land inside an FMU's Python code, which would
+    turn it into a failed step and log a valid design as failed; instead the handler sets a
+    flag that the evaluator checks between evaluations. A second signal stops at once.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self.previous = {}
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\norchestrate optimize: stopping after the evaluation(s) in flight (again to "
+              "stop now)", file=sys.stderr)
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.previous[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread: leave the signals alone
+                return
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
 
 
 def _failed_case(exc) -> dict:
@@ -190,6 +225,8 @@ def optimize_main(argv=None) -> int:
         print(f"orchestrate optimize: {mismatch}", file=sys.stderr)
         return 2
     client = bar = log = None
+    stop = _StopRequest()
+    stop.install()
     try:
         if args.workers != 0:  # connect first: a failure leaves nothing behind in DIR
             try:
@@ -211,7 +248,8 @@ def optimize_main(argv=None) -> int:
 
             bar = tqdm(total=problem.max_evaluations, desc="evaluations", unit="eval",
                        mininterval=0.5)
-        evaluator = Evaluator(problem, client, log, bar, problem.max_evaluations)
+        evaluator = Evaluator(problem, client, log, bar, problem.max_evaluations,
+                              should_stop=stop)
         if log.records:
             print(f"resuming: {len(log.records)} evaluation(s) in {log.path}", file=sys.stderr)
         try:
@@ -242,6 +280,7 @@ def optimize_main(argv=None) -> int:
               f"run again with --resume to continue", file=sys.stderr)
         return 130
     finally:
+        stop.restore()
         if bar is not None:
             bar.close()
         if log is not None:

@@ -103,6 +103,9 @@ class Evaluator:
         Updated per requested evaluation, postfix the best feasible objective.
     budget : int or None
         Most distinct designs to request in this run (log replays included).
+    should_stop : callable or None
+        Checked before each batch and after each completed evaluation (once it is logged);
+        when it returns True the evaluator raises KeyboardInterrupt.
     """
 
     problem: object
@@ -110,6 +113,7 @@ class Evaluator:
     log: object
     progress: object = None
     budget: int | None = None
+    should_stop: object = None
     cache: dict = field(default_factory=dict)
     requested: dict = field(default_factory=dict)  # key -> record, in request order
     new: int = 0
@@ -128,6 +132,7 @@ class Evaluator:
 
     def records(self, points) -> list[dict]:
         """Records of ``points`` (search coordinates), evaluating the uncached in parallel."""
+        self._check_stop()
         tasks = [self.task(np.asarray(x, dtype=float)) for x in points]
         fresh = [t["key"] for t in tasks if t["key"] not in self.requested]
         fresh = list(dict.fromkeys(fresh))
@@ -168,26 +173,38 @@ class Evaluator:
         self.cache[rec["key"]] = rec
         self.new += 1
         self._requested(rec)
+        self._check_stop()
+
+    def _check_stop(self) -> None:
+        if self.should_stop is not None and self.should_stop():
+            raise KeyboardInterrupt
 
     def _run(self, todo) -> None:
         if self.client is None:
             for x, t in todo.values():
                 self._complete(x, t, evaluate(t))
             return
-        from distributed import as_completed
 
         futures = {}
         for key, (x, t) in todo.items():
             fut = self.client.submit(evaluate, t, key=f"slewgear-eval-{key[:24]}-{_time.time_ns()}",
                                      pure=False, retries=0)
             futures[fut] = (x, t)
+        try:
+            self._gather(futures)
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+    def _gather(self, futures) -> None:
+        from distributed import as_completed
+
         for fut in as_completed(list(futures)):
             x, t = futures[fut]
             try:
                 rec = fut.result()
             except EvaluationError:
-                for f in futures:
-                    f.cancel()
                 raise
             except Exception as exc:  # noqa: BLE001 - a worker lost mid-evaluation
                 rec = {"key": t["key"], "status": "failed", "objective": None, "terms": {},

@@ -454,6 +454,25 @@ def test_resume_refuses_the_log_of_another_problem(fmu_env, tmp_path, built_fmus
     assert "another problem" in capsys.readouterr().err
 
 
+def test_sigterm_stops_cleanly_with_exit_130(fmu_env, tmp_path):
+    raw = small_raw(tmp_path)
+    raw["optimize"]["algorithm"]["options"] = {"maxiter": 200}
+    path = write(tmp_path, raw)
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "optimize", str(path),
+                             "--workers", "0", "--no-progress", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    log = out / "evaluations.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.exists() and log.read_bytes().count(b"\n")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "Traceback" not in err
+    assert all(x.endswith("}") for x in log.read_text().splitlines())
+
+
 def test_sigkill_then_resume_keeps_every_completed_evaluation_exactly_once(fmu_env, tmp_path,
                                                                            built_fmus):
     raw = target_problem(tmp_path, built_fmus)
