@@ -18,6 +18,7 @@ completed, and the archive rewritten deterministically:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import hashlib
 import io
@@ -129,9 +130,14 @@ def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
         if proc.returncode != 0 or not built.exists():
             raise BuildError(f"building {spec.filename} failed:\n{proc.stdout}{proc.stderr}")
         data = _finish(built.read_bytes(), COMPONENTS[spec.model])
-    partial = target.with_suffix(".fmu.part")
-    partial.write_bytes(data)
-    partial.replace(target)
+    fd, partial = tempfile.mkstemp(dir=out_dir, prefix=f".{spec.filename}.", suffix=".part")
+    try:  # a name of its own: concurrent builders never write into one file
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(partial, target)
+    except BaseException:
+        Path(partial).unlink(missing_ok=True)
+        raise
     return target
 
 
@@ -175,9 +181,32 @@ def ensure_built(model: str, out_dir: Path | None = None) -> Path:
     spec = specs[model]
     out_dir = Path(out_dir) if out_dir is not None else default_build_dir()
     path = out_dir / spec.filename
-    if not path.exists() or path.stat().st_mtime < _sources_mtime():
-        build_fmu(spec, out_dir)
+
+    def stale():
+        return not path.exists() or path.stat().st_mtime < _sources_mtime()
+
+    if stale():
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with _build_lock(out_dir):  # several processes starting at once build it once
+            if stale():
+                build_fmu(spec, out_dir)
     return path
+
+
+@contextlib.contextmanager
+def _build_lock(out_dir: Path):
+    """Exclusive lock on ``out_dir/.build.lock`` while building (POSIX; none elsewhere)."""
+    with open(out_dir / ".build.lock", "a") as fh:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows
+            yield
+            return
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def build_all(out_dir: Path | None = None, models=None) -> list[Path]:

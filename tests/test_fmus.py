@@ -341,3 +341,23 @@ def test_port_tables_in_docs_are_current():
     assert render(text) == text, "run: python -m orchestrator.fmu_docs"
     for model in MODELS:
         assert f"### {model}" in text
+
+
+def test_concurrent_first_use_builds_each_fmu_once_and_whole(tmp_path):
+    """Several processes (Dask workers, parallel runs) meeting a stale FMU at once: one builds,
+    the others wait for it; nobody writes into another's file."""
+    import subprocess
+    import sys
+    import zipfile
+
+    code = ("import sys; from orchestrator.build import ensure_built; "
+            "print(ensure_built('Controller', sys.argv[1]).stat().st_mtime_ns)")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert len({o.strip() for o, _ in outs}) == 1  # built once: everyone saw the same file
+    names = zipfile.ZipFile(tmp_path / "Controller.fmu").namelist()
+    assert "binaries/linux64/Controller.so" in names and "modelDescription.xml" in names
+    assert not list(tmp_path.glob("*.part"))
