@@ -88,6 +88,8 @@ from pythonfmu import FmuBuilder
 script, dest, *project = sys.argv[1:]
 FmuBuilder.build_FMU(script, dest=dest, project_files=project, canGetAndSetFMUstate=True,
                      canSerializeFMUstate=True, needsExecutionTool=True)
+import pythonfmu
+print(pythonfmu.__file__)
 """
 
 
@@ -114,7 +116,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / spec.filename
-    physics = Path(slewgear.__file__).resolve().parent
+    physics = _physics_dir()
     with tempfile.TemporaryDirectory(prefix="slewgear-build-") as tmp:
         script = Path(tmp) / "src" / spec.script.name
         script.parent.mkdir()
@@ -129,11 +131,20 @@ def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
         built = Path(tmp) / spec.filename
         if proc.returncode != 0 or not built.exists():
             raise BuildError(f"building {spec.filename} failed:\n{proc.stdout}{proc.stderr}")
+        with zipfile.ZipFile(built) as zf:
+            binaries = [n for n in zf.namelist() if n.startswith("binaries/")]
+        if not binaries:
+            raise BuildError(f"building {spec.filename}: pythonfmu wrote no binaries (it ran "
+                             f"from {proc.stdout.strip() or 'an unknown copy'}):\n"
+                             f"{proc.stderr}")
         data = _finish(built.read_bytes(), COMPONENTS[spec.model])
     fd, partial = tempfile.mkstemp(dir=out_dir, prefix=f".{spec.filename}.", suffix=".part")
     try:  # a name of its own: concurrent builders never write into one file
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(partial, 0o666 & ~umask)  # mkstemp makes it private; an FMU is not
         os.replace(partial, target)
     except BaseException:
         Path(partial).unlink(missing_ok=True)
@@ -156,8 +167,21 @@ def inline_glue(facade: str) -> str:
     return facade.replace(_GLUE_IMPORT, "\n" + GLUE.read_text() + "\n")
 
 
+def _physics_dir() -> Path:
+    """The ``slewgear`` sources to bundle: the checkout's, never a copy on ``sys.path``.
+
+    A process that has run a pythonfmu FMU in-process may have imported ``slewgear`` (and
+    ``pythonfmu``) from that FMU's extracted resources; building from there bundled the
+    FMU's own pythonfmu copy, which has no binaries, and wrote FMUs without them.
+    """
+    checkout = REPO / "slewgear"
+    if (checkout / "__init__.py").is_file():
+        return checkout
+    return Path(slewgear.__file__).resolve().parent
+
+
 def _sources_mtime() -> float:
-    physics = Path(slewgear.__file__).resolve().parent
+    physics = _physics_dir()
     files = [*physics.glob("*.py"), *FMU_SOURCES.rglob("*.py"), Path(__file__)]
     return max(f.stat().st_mtime for f in files)
 
