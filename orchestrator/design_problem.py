@@ -28,6 +28,7 @@ from .scenario import (
 )
 
 __all__ = ["DesignVariable", "DesignProblem", "design_problem", "resolved_raw",
+           "constraint_names",
            "LQR_INSTANCE"]
 
 LQR_INSTANCE = "lqr"
@@ -191,14 +192,22 @@ class DesignProblem:
 
     def constraint_names(self) -> list[str]:
         """Names of the scalar constraint functions (feasible when >= 0), in order."""
-        out = []
-        for c in self.constraints:
-            if c["type"] == "signal_bounds":
-                out += [f"{c['name']}.lower"] * ("lower" in c) + [f"{c['name']}.upper"] * (
-                    "upper" in c)
-            else:
-                out.append(c["name"])
-        return out
+        return constraint_names(self.constraints)
+
+
+def constraint_names(constraints) -> list[str]:
+    """Scalar constraint names of a constraint list, in order.
+
+    ``signal_bounds`` gives ``<name>.lower`` and/or ``<name>.upper``, every other constraint
+    its ``name``. The problem and the workers both use this one list.
+    """
+    out = []
+    for c in constraints:
+        if c["type"] == "signal_bounds":
+            out += [f"{c['name']}.{side}" for side in ("lower", "upper") if side in c]
+        else:
+            out.append(c["name"])
+    return out
 
 
 _OBJECTIVE_DEFAULTS = {"weight": 1.0, "scale": 1.0, "band": 0.02}

@@ -205,17 +205,6 @@ def constraint_values(t, data: dict, constraints) -> dict[str, float]:
     return out
 
 
-def _order(task, values: dict) -> dict:
-    """Constraint values in the problem's order (missing ones are NaN)."""
-    names = []
-    for c in task["constraints"]:
-        if c["type"] == "signal_bounds":
-            names += [f"{c['name']}.{w}" for w in ("lower", "upper") if w in c]
-        else:
-            names.append(c["name"])
-    return {n: float(values.get(n, np.nan)) for n in names}
-
-
 def evaluate(task: dict) -> dict:
     """Run one evaluation (on a worker) and return its record.
 
@@ -238,6 +227,7 @@ def evaluate(task: dict) -> dict:
     """
     from slewgear.params import ParameterError
 
+    from .design_problem import constraint_names
     from .fmi import CoSimulationError
     from .master import Master
     from .scenario import ScenarioError
@@ -259,11 +249,9 @@ def evaluate(task: dict) -> dict:
         if not result.complete:
             rec["status"], rec["message"] = "failed", result.message
         else:
-            finite = all(np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP
-                         for v in result.data.values())
-            if not finite:
-                bad = next(k for k, v in result.data.items()
-                           if not (np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP))
+            bad = next((k for k, v in result.data.items()
+                        if not (np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP)), None)
+            if bad is not None:
                 rec["status"] = "diverged"
                 rec["message"] = f"{bad} left the finite range (|value| > {BLOW_UP:g} or NaN)"
             else:
@@ -276,14 +264,14 @@ def evaluate(task: dict) -> dict:
         rec["status"], rec["message"] = "infeasible", f"parameters refused: {exc}"
     except (CoSimulationError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
         rec["status"], rec["message"] = "failed", f"{type(exc).__name__}: {exc}"
-    rec["constraints"] = _order(task, values)
-    cons = list(rec["constraints"].values())
-    satisfied = all(np.isfinite(v) and v >= -FEASIBILITY_TOLERANCE for v in cons)
-    rec["feasible"] = rec["status"] == "ok" and satisfied
-    if rec["status"] == "ok" and not satisfied:
+    # in the problem's order; a constraint not computed (a refused design) is NaN
+    rec["constraints"] = {n: float(values.get(n, np.nan))
+                          for n in constraint_names(task["constraints"])}
+    violated = [n for n, v in rec["constraints"].items()
+                if not (np.isfinite(v) and v >= -FEASIBILITY_TOLERANCE)]
+    rec["feasible"] = rec["status"] == "ok" and not violated
+    if rec["status"] == "ok" and violated:
         rec["status"] = "infeasible"
-        violated = [n for n, v in rec["constraints"].items()
-                    if not (np.isfinite(v) and v >= -FEASIBILITY_TOLERANCE)]
         rec["message"] = "violated: " + ", ".join(violated)
     rec["wall_time"] = time.perf_counter() - start
     rec["fmi"] = {"instantiated": pool.instantiated, "reused": pool.reused}
