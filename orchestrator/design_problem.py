@@ -214,12 +214,17 @@ _OBJECTIVE_DEFAULTS = {"weight": 1.0, "scale": 1.0, "band": 0.02}
 _CONSTRAINT_DEFAULTS = {"convex": {"margin": 0.0}, "stable": {"margin": 0.0, "angles": 9}}
 
 
-def resolved_raw(scenario: Scenario) -> dict:
+def resolved_raw(scenario: Scenario) -> tuple[dict, dict]:
     """The scenario's JSON without ``optimize``, for a process that must not build FMUs.
 
-    FMU paths become absolute; built-in model names stay (so the physics roles of the
-    reference stay known) and ``raw["_fmus"]`` maps each to the file the client resolved:
-    workers pass it as ``resolve_fmu`` and never build FMUs themselves.
+    Returns
+    -------
+    raw : dict
+        The JSON; FMU paths made absolute, built-in model names kept (so the physics roles
+        of the reference stay known).
+    fmu_files : dict
+        Built-in model name -> the FMU file this process resolved; workers pass
+        ``fmu_files.__getitem__`` as ``resolve_fmu`` and never build FMUs themselves.
     """
     raw = copy.deepcopy(scenario.raw)
     raw.pop("optimize", None)

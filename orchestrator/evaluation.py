@@ -120,23 +120,29 @@ def _static_constraints(scenario, constraints) -> dict[str, float]:
 
     from .reference_run import _component
 
+    built = {}
+
+    def component(name):  # each instance's component is built (and validated) once
+        if name not in built:
+            built[name] = _component(scenario, name)
+        return built[name]
+
     out = {}
     loop = None
     for c in constraints:
         kind = c["type"]
         if kind == "min_ratio":
-            out[c["name"]] = ratio_margin(_component(scenario, c["drive"]).gear, c["minimum"])
+            out[c["name"]] = ratio_margin(component(c["drive"]).gear, c["minimum"])
         elif kind == "convex":
-            out[c["name"]] = convexity_margin(_component(scenario, c["drive"]).gear) - c["margin"]
+            out[c["name"]] = convexity_margin(component(c["drive"]).gear) - c["margin"]
         elif kind == "stable":
             if loop is None:
                 from slewgear.assembly import closed_loop_from_components
 
                 roles = scenario.reference
                 loop, _ = closed_loop_from_components(
-                    _component(scenario, roles["beam"]),
-                    [_component(scenario, d) for d in roles["drives"]],
-                    _component(scenario, roles["controller"]))
+                    component(roles["beam"]), [component(d) for d in roles["drives"]],
+                    component(roles["controller"]))
             span = min(g.theta_max for g in loop.gears)
             angles = np.linspace(0.0, span, int(c["angles"]))
             abscissa = closed_loop_spectral_abscissa(loop.structure, loop.gain, loop.gears,
@@ -146,8 +152,7 @@ def _static_constraints(scenario, constraints) -> dict[str, float]:
 
 
 def _index(t, when) -> int:
-    k = int(np.argmin(np.abs(np.asarray(t) - when)))
-    return k
+    return int(np.argmin(np.abs(np.asarray(t) - when)))
 
 
 def objective_terms(t, data: dict, terms) -> dict[str, float]:

@@ -30,22 +30,18 @@ _DECIMATE_TO = 2000  # points kept per signal for the case plots and tables
 
 def optimized_scenario(problem, parameters: dict, out_dir: Path) -> dict:
     """The raw scenario of the optimised design (loads with :func:`load_scenario`)."""
+    from .design_problem import resolved_raw
     from .scenario import parse_scenario
 
-    sc = problem.scenario.with_parameters(parameters)
-    raw = copy.deepcopy(sc.raw)
-    raw.pop("optimize", None)
+    raw, fmu_files = resolved_raw(problem.scenario.with_parameters(parameters))
     raw.pop("cases", None)
     raw["name"] = f"{problem.scenario.name}_optimized"
     raw["description"] = (f"Optimised design of {problem.scenario.name} "
                           f"(orchestrate optimize); the parameters set by the optimiser are "
                           f"{', '.join(sorted(parameters))}.")
     raw["output_dir"] = str((Path(out_dir) / "run").resolve())
-    for inst in raw["instances"].values():
-        if "fmu" in inst and not str(inst["fmu"]).lower().endswith(".fmu"):
-            continue
-        inst["fmu"] = str((problem.scenario.source.parent / inst["fmu"]).resolve())
-    parse_scenario(copy.deepcopy(raw), Path(out_dir) / "optimized.json")  # must load
+    parse_scenario(copy.deepcopy(raw), Path(out_dir) / "optimized.json",  # must load
+                   resolve_fmu=fmu_files.__getitem__)
     return raw
 
 
