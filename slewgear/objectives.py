@@ -100,10 +100,10 @@ def seed_cost_single(x_k, cost: SeedCost = TABLE3_COST) -> float:
     """
     x = np.asarray(x_k, dtype=float)
     m = x.size // 2 - 1
-    theta, q, rate = x[0], x[1:1 + m], x[1 + m]
     w = cost.w_angle
-    return float(cost.omega * (w * (theta - cost.angles[0]) ** 2
-                               + cost.w_rate * (rate - cost.rates[0]) ** 2 + w * q @ q))
+    values = np.concatenate(([x[0], x[1 + m]], x[1:1 + m]))  # theta, theta_dot, q_1..q_m
+    targets = [cost.angles[0], cost.rates[0]] + [0.0] * m
+    return weighted_squared_error(values, targets, [w, cost.w_rate] + [w] * m, cost.omega)
 
 
 def seed_cost_two(x_k, cost: SeedCost = TABLE6_COST) -> float:
@@ -121,11 +121,10 @@ def seed_cost_two(x_k, cost: SeedCost = TABLE6_COST) -> float:
     """
     x = np.asarray(x_k, dtype=float)
     w1, w2 = cost.w_angle, cost.w_rate
-    th, q1, q2, rate = x[0:2], x[2:4], x[4:6], x[6:8]
-    a, r = cost.angles, cost.rates
-    return float(cost.omega * (w1 * (th[0] - a[0]) ** 2 + (1 - w1) * (th[1] - a[1]) ** 2
-                               + w2 * (rate[0] - r[0]) ** 2 + (1 - w2) * (rate[1] - r[1]) ** 2
-                               + w1 * q1 @ q1 + (1 - w1) * q2 @ q2))
+    values = np.concatenate((x[0:2], x[6:8], x[2:6]))  # angles, rates, q11 q12 q21 q22
+    targets = [*cost.angles, *cost.rates, 0.0, 0.0, 0.0, 0.0]
+    weights = [w1, 1 - w1, w2, 1 - w2, w1, w1, 1 - w1, 1 - w1]
+    return weighted_squared_error(values, targets, weights, cost.omega)
 
 
 def modal_ise(t, q) -> float:
