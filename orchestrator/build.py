@@ -220,17 +220,11 @@ def ensure_built(model: str, out_dir: Path | None = None) -> Path:
 @contextlib.contextmanager
 def _build_lock(out_dir: Path):
     """Exclusive lock on ``out_dir/.build.lock`` while building (POSIX; none elsewhere)."""
+    from .results import lock_file
+
     with open(out_dir / ".build.lock", "a") as fh:
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - Windows
-            yield
-            return
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+        lock_file(fh)  # released when the file closes
+        yield
 
 
 def build_all(out_dir: Path | None = None, models=None) -> list[Path]:

@@ -15,16 +15,9 @@ import math
 import os
 from pathlib import Path
 
+from .results import lock_file
+
 __all__ = ["EvaluationLog", "LogError"]
-
-
-def _lock(fh) -> None:
-    """Exclusive, non-blocking lock on an open file (POSIX; a no-op elsewhere)."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - Windows
-        return
-    fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
 class LogError(ValueError):
@@ -86,7 +79,7 @@ class EvaluationLog:
                            f"or choose another --out (nothing was overwritten)")
         fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - closed in close()
         try:
-            _lock(fh)
+            lock_file(fh, blocking=False)
         except OSError:
             fh.close()
             raise LogError(f"{path} is being written by another 'orchestrate optimize' "

@@ -21,8 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "write_csv", "write_results",
+__all__ = ["atomic_write_text", "atomic_write_bytes", "lock_file", "write_csv", "write_results",
            "read_csv", "versions"]
+
+
+def lock_file(fh, blocking: bool = True) -> None:
+    """Exclusive ``flock`` on an open file, held until the file is closed.
+
+    POSIX only; elsewhere a no-op. With ``blocking=False`` a file another process holds
+    raises :class:`OSError` (``BlockingIOError``) at once.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        return
+    fcntl.flock(fh.fileno(), fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
