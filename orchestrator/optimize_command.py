@@ -151,30 +151,26 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
     if result.best is not None:
         cases["optimized"] = result.best["parameters"]
     src = str(sc.source)
-    if client is None:
-        out = {}
-        for name, ov in cases.items():
-            try:
-                out[name] = simulate_case(raw, src, ov)
-            except Exception as exc:  # noqa: BLE001 - as on the cluster
-                out[name] = _failed_case(exc)
-        return out
-    from distributed import as_completed
+    if client is None:  # (name, call giving the result), in this process or from the cluster
+        done = ((name, lambda ov=ov: simulate_case(raw, src, ov)) for name, ov in cases.items())
+    else:
+        from distributed import as_completed
 
-    futures = {client.submit(simulate_case, raw, src, ov, pure=False): name
-               for name, ov in cases.items()}
+        futures = {client.submit(simulate_case, raw, src, ov, pure=False): name
+                   for name, ov in cases.items()}
+        done = ((futures[f], f.result) for f in as_completed(list(futures)))
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(futures), desc="report: cases over the experiment", unit="case")
+        bar = tqdm(total=len(cases), desc="report: cases over the experiment", unit="case")
     out = {}
     try:
-        for fut in as_completed(list(futures)):
+        for name, get in done:
             try:
-                out[futures[fut]] = fut.result()
+                out[name] = get()
             except Exception as exc:  # noqa: BLE001 - one failed case must not lose the rest
-                out[futures[fut]] = _failed_case(exc)
+                out[name] = _failed_case(exc)
             if bar is not None:
                 bar.update(1)
     finally:
