@@ -10,6 +10,10 @@ completed, and the archive rewritten deterministically:
   none, so a master can order Gauss-Seidel sweeps from the model structure);
 * ``<UnitDefinitions>`` and a ``unit`` on every Real variable (pythonfmu has no unit attribute),
   and ``min`` / ``max`` where a port declares its range;
+* on Linux, pythonfmu's binary moves to ``binaries/linux64/<id>.pythonfmu.so`` and the native
+  loader of :mod:`orchestrator.native` (compiled here, its source in ``sources/``) takes its
+  place, so that native FMI hosts without Python load the FMU; without a C compiler the build
+  warns and keeps pythonfmu's binary alone;
 * the GUID becomes a hash of the archive's content and ``generationDateAndTime`` a fixed date
   (``SOURCE_DATE_EPOCH`` if set), and zip entries are sorted with fixed timestamps, so the same
   sources always give byte-identical FMUs.
@@ -28,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import uuid
+import warnings
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass
@@ -35,6 +40,14 @@ from pathlib import Path
 
 import slewgear
 from slewgear.components import COMPONENTS
+
+from .native import (
+    LOADER_SOURCE,
+    NativeLoaderWarning,
+    compile_loader,
+    inner_binary_name,
+    platform_dir,
+)
 
 __all__ = ["FmuSpec", "FMUS", "BuildError", "build_fmu", "build_all", "ensure_built",
            "default_build_dir", "main"]
@@ -137,7 +150,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
             raise BuildError(f"building {spec.filename}: pythonfmu wrote no binaries (it ran "
                              f"from {proc.stdout.strip() or 'an unknown copy'}):\n"
                              f"{proc.stderr}")
-        data = _finish(built.read_bytes(), COMPONENTS[spec.model])
+        data = _finish(built.read_bytes(), COMPONENTS[spec.model], spec.model)
     fd, partial = tempfile.mkstemp(dir=out_dir, prefix=f".{spec.filename}.", suffix=".part")
     try:  # a name of its own: concurrent builders never write into one file
         with os.fdopen(fd, "wb") as fh:
@@ -182,7 +195,8 @@ def _physics_dir() -> Path:
 
 def _sources_mtime() -> float:
     physics = _physics_dir()
-    files = [*physics.glob("*.py"), *FMU_SOURCES.rglob("*.py"), Path(__file__)]
+    files = [*physics.glob("*.py"), *FMU_SOURCES.rglob("*.py"), *FMU_SOURCES.rglob("*.c"),
+             Path(__file__), Path(__file__).with_name("native.py")]
     return max(f.stat().st_mtime for f in files)
 
 
@@ -244,10 +258,11 @@ def build_all(out_dir: Path | None = None, models=None) -> list[Path]:
     return [build_fmu(s, out_dir) for s in FMUS if wanted is None or s.model in wanted]
 
 
-def _finish(fmu_bytes: bytes, component) -> bytes:
-    """Complete the model description and rewrite the archive deterministically."""
+def _finish(fmu_bytes: bytes, component, model: str) -> bytes:
+    """Add the native loader, complete the model description, rewrite deterministically."""
     with zipfile.ZipFile(io.BytesIO(fmu_bytes)) as zin:
         entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()}
+    _add_native_loader(entries, model)
     content = hashlib.sha256()
     for name in sorted(entries):
         if name != "modelDescription.xml":
@@ -263,6 +278,23 @@ def _finish(fmu_bytes: bytes, component) -> bytes:
             info.external_attr = 0o644 << 16
             zout.writestr(info, entries[name])
     return out.getvalue()
+
+
+def _add_native_loader(entries: dict, model: str) -> None:
+    """Put the native loader in front of pythonfmu's Linux binary (see :mod:`.native`)."""
+    platform = platform_dir()
+    binary = f"binaries/{platform}/{model}.so" if platform else None
+    if binary is None or binary not in entries:
+        return
+    loader, why = compile_loader(model)
+    if loader is None:
+        warnings.warn(f"{model}.fmu: {why}; it keeps pythonfmu's binary, which native FMI "
+                      f"hosts load only with libpython preloaded (LD_PRELOAD)",
+                      NativeLoaderWarning, stacklevel=3)
+        return
+    entries[f"binaries/{platform}/{inner_binary_name(model)}"] = entries.pop(binary)
+    entries[binary] = loader
+    entries[f"sources/{LOADER_SOURCE.name}"] = LOADER_SOURCE.read_bytes()
 
 
 def _complete_model_description(xml: bytes, component, content_hash: str) -> bytes:
@@ -331,7 +363,11 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print the built paths as JSON")
     args = parser.parse_args(argv)
     try:
-        paths = build_all(args.out, args.models or None)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", NativeLoaderWarning)
+            paths = build_all(args.out, args.models or None)
+        for w in caught:
+            print(f"orchestrate build: warning: {w.message}", file=sys.stderr)
     except ValueError as exc:
         print(f"orchestrate build: error: {exc}", file=sys.stderr)
         return 2
