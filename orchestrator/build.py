@@ -329,6 +329,12 @@ def _complete_model_description(xml: bytes, component, content_hash: str) -> byt
         # UnitDefinitions come right after CoSimulation (before LogCategories) in the schema
         pos = list(root).index(root.find("CoSimulation")) + 1
         root.insert(pos, defs)
+    if root.find("DefaultExperiment") is None:
+        start, stop, step = component.default_experiment
+        exp = ET.Element("DefaultExperiment", startTime=repr(float(start)),
+                         stopTime=repr(float(stop)), stepSize=repr(float(step)))
+        # DefaultExperiment comes right before VendorAnnotations / ModelVariables
+        root.insert(list(root).index(root.find("ModelVariables")), exp)
     outputs = root.find("ModelStructure/Outputs")
     if outputs is not None:
         by_index = {v: k for k, v in index.items()}

@@ -115,6 +115,11 @@ class Component:
     description = ""
     ports: tuple[Port, ...] = ()
     feedthrough: dict[str, tuple[str, ...]] = {}
+    default_experiment: tuple[float, float, float] = (0.0, 8.0, 1e-3)
+    """(start, stop, step) [s] written as the FMU's DefaultExperiment: the seed's 8 s slew, and
+    a communication step at which explicit coupling of the FMUs' default parameters (DC drive,
+    Table 2b gains) is stable with a margin of 10 (the Jacobi limit is about 10 ms; the ideal
+    drive needs far smaller steps, which ``orchestrate export-ssp`` computes per scenario)."""
 
     def __init__(self):
         self.values = {p.name: p.start for p in self.ports}

@@ -86,3 +86,111 @@ def test_run_refuses_a_file_that_is_not_an_ssp(tmp_path, capsys):
     assert main(["run", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "nothing.ssp" in err and "SSP" in err and "Traceback" not in err
+
+
+# -- third-party readers: SSP 1.0 schemas, OMSimulator's annotation, a stable fixed step -------
+
+def _ssd(ssp):
+    with zipfile.ZipFile(ssp) as z:
+        return ET.fromstring(z.read("SystemStructure.ssd")), z.namelist()
+
+
+@pytest.fixture
+def shipped(built_fmus, monkeypatch):
+    import orchestrator.build
+
+    monkeypatch.setattr(orchestrator.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    return lambda name: ROOT / "scenarios" / f"{name}.json"
+
+
+def test_export_validates_against_the_ssp_schemas_and_carries_oms_annotation(
+        tmp_path, shipped, capsys):
+    from fmpy.ssp.ssd import read_ssd
+
+    ssp = tmp_path / "general.ssp"
+    assert main(["export-ssp", str(shipped("single_beam_general")), str(ssp)]) == 0
+    message = capsys.readouterr().out
+    read_ssd(str(ssp), validate=True)  # raises on any schema violation
+    root, names = _ssd(ssp)
+    for note in root.iter(f"{{{NS['ssc']}}}Annotation"):  # element-only content
+        assert not (note.text or "").strip()
+    assert "resources/slewgear/scenario.json" in names
+    system_notes = root.findall(f"{{{NS['ssd']}}}System/{{{NS['ssd']}}}Annotations/"
+                                f"{{{NS['ssc']}}}Annotation")
+    assert system_notes[0].get("type") == "org.openmodelica"  # OMSimulator reads the first
+    master = system_notes[0].find(f".//{{{NS['oms']}}}FixedStepMaster")
+    osp = root.find(f".//{{{NS['osp']}}}FixedStepAlgorithm")
+    assert float(master.get("stepSize")) == float(osp.get("baseStepSize"))
+    step = float(osp.get("baseStepSize"))
+    limits = json.loads(zipfile.ZipFile(ssp).read("resources/slewgear/scenario.json"))[
+        "explicit_step_limits"]
+    # the ideal drive is unstable above ~0.15 ms (Jacobi) / ~0.49 ms (Gauss-Seidel)
+    assert 1.0e-4 < limits["jacobi"] < 2.0e-4 and 4.0e-4 < limits["gauss-seidel"] < 6.0e-4
+    assert step <= min(limits.values()) / 2 and (8.0 / step) == round(8.0 / step)
+    assert "stable below" in message and f"{step * 1e3:.4g} ms" in message
+
+
+def test_run_of_the_export_keeps_our_implicit_coupling(tmp_path, shipped):
+    from orchestrator.ssp import ssp_to_raw
+
+    ssp = tmp_path / "general.ssp"
+    assert main(["export-ssp", str(shipped("single_beam_general")), str(ssp)]) == 0
+    raw, _ = ssp_to_raw(ssp, tmp_path / "x")
+    original = json.loads(shipped("single_beam_general").read_text())
+    assert raw["coupling"] == original["coupling"]
+    assert raw["experiment"]["step"] == original["experiment"]["step"]
+    assert raw["outputs"] == original["outputs"] and raw["reference"] == original["reference"]
+
+
+def test_a_scenario_member_outside_the_archive_is_refused(tmp_path, shipped):
+    from orchestrator.ssp import ssp_to_raw
+
+    ssp = tmp_path / "general.ssp"
+    assert main(["export-ssp", str(shipped("single_beam_general")), str(ssp)]) == 0
+    crafted = tmp_path / "crafted.ssp"
+    with zipfile.ZipFile(ssp) as zin, zipfile.ZipFile(crafted, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd":
+                data = data.replace(b'source="resources/slewgear/scenario.json"',
+                                    b'source="../../../etc/passwd"')
+            zout.writestr(item, data)
+    with pytest.raises(ValueError, match="not a file inside the archive"):
+        ssp_to_raw(crafted, tmp_path / "y")
+
+
+@pytest.mark.parametrize("name", ["single_beam_general", "two_beam_circular"])
+def test_libcosim_at_the_advertised_step_ends_within_2_percent(tmp_path, shipped, name):
+    """The explicit master at the exported step is stable and close to our own run.
+
+    libcosim is a Jacobi master; the step is below its computed limit with a margin of 2.
+    Compared at 1 s with the monolithic reference (which our implicit run matches within
+    0.4 %, test_orchestrator); the issue's bound is 2 %.
+    """
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    from orchestrator.reference_run import reference_for
+    from orchestrator.scenario import load_scenario
+
+    ssp = tmp_path / f"{name}.ssp"
+    assert main(["export-ssp", str(shipped(name)), str(ssp)]) == 0
+    step = float(_ssd(ssp)[0].find(f".//{{{NS['osp']}}}FixedStepAlgorithm").get("baseStepSize"))
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_ssp_file(str(ssp))
+    index = {s.name.decode(): s.index for s in ex.slave_infos()}
+    theta = {v.name.decode(): v.reference for v in ex.slave_variables(index["beam"])}
+    last = CosimObserver.create_last_value()
+    ex.add_observer(last)
+    assert ex.step(step_count=round(1.0 / step))
+    sc = load_scenario(shipped(name))
+    ref = reference_for(sc)
+    k = int(np.argmin(np.abs(ref.t - 1.0)))
+    for var in ("theta", "theta[1]", "theta[2]"):  # theta[2], relative, against its peak
+        if var in theta:
+            ours = ref.data[f"beam.{var}"][k]
+            scale = abs(ours) if var != "theta[2]" else np.max(np.abs(ref.data["beam.theta[2]"]))
+            theirs = last.last_real_values(index["beam"], [theta[var]])[0]
+            assert abs(theirs - ours) <= 0.02 * scale, (var, theirs, ours)
