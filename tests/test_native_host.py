@@ -145,6 +145,21 @@ def test_no_libpython_is_one_clear_fatal_message(host, extracted, tmp_path):
     assert "fmi2Instantiate returned NULL" in proc.stderr
 
 
+def test_a_failed_import_is_logged_with_a_category(host, extracted, tmp_path):
+    """pythonfmu logs it with a NULL category (OMSimulator aborted on that); the loader names it."""
+    fake = tmp_path / "site" / "numpy"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text('raise ImportError("a fake numpy for this test")\n')
+    env = _host_env()
+    env["PYTHONPATH"] = str(fake.parent)
+    proc = _run_host(host, tmp_path, {"FlexBeam": extracted["FlexBeam"]}, env)
+    assert proc.returncode == 3, (proc.returncode, proc.stderr)
+    logged = [line for line in proc.stderr.splitlines() if line.startswith("[FlexBeam]")]
+    assert logged and all("[?]" not in line for line in logged), proc.stderr
+    assert "[logStatusFatal][status 4]" in logged[0]
+    assert "a fake numpy for this test" in proc.stderr
+
+
 def test_fmu_layout_loader_beside_pythonfmu_binary(built_fmus):
     for model in MODELS:
         with zipfile.ZipFile(built_fmus[model]) as zf:

@@ -16,7 +16,7 @@
  *      name for the build's X first and then other 3.X;
  *   2. starts that interpreter if nobody has (see ensure_interpreter: it is never finalised);
  *   3. loads pythonfmu's binary from this library's own directory and forwards every fmi2
- *      function to it.
+ *      function to it, with the host's callbacks wrapped (see wrapped_logger).
  *
  * In a Python host steps 1 and 2 find the C API and a running interpreter and change nothing. If no libpython can be loaded,
  * fmi2Instantiate logs one fmi2Fatal message naming SLEWGEAR_LIBPYTHON and returns NULL.
@@ -271,6 +271,60 @@ static int ensure_loaded(void) {
     return ok;
 }
 
+/* ---- the host's callbacks, wrapped ----------------------------------------------------------
+ * pythonfmu 0.7 logs some messages (a failed import of the slave module, for one) with a NULL
+ * category, and hosts that build a string from it crash (OMSimulator: std::logic_error, abort).
+ * Each instance gets callbacks of its own that format the message, substitute the status's
+ * log category and the instance name where pythonfmu passes NULL, and call the host's logger
+ * with "%s". */
+typedef struct Wrapped {
+    fmi2CallbackFunctions mine;
+    fmi2CallbackFunctions host;
+    char name[256];
+    fmi2Component component;
+    struct Wrapped *next;
+} Wrapped;
+
+static Wrapped *wrapped_list;
+
+static const char *status_category(fmi2Status status) {
+    switch (status) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+static void wrapped_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
+                           fmi2Status status, fmi2String category, fmi2String message, ...) {
+    Wrapped *w = (Wrapped *)env;
+    char small[1024];
+    char *text = small;
+    int n;
+    va_list ap, again;
+    va_start(ap, message);
+    va_copy(again, ap);
+    n = vsnprintf(small, sizeof small, message ? message : "", ap);
+    if (n >= (int)sizeof small && (text = malloc((size_t)n + 1)) != NULL)
+        vsnprintf(text, (size_t)n + 1, message, again);
+    else if (text == NULL)
+        text = small; /* out of memory: the truncated message */
+    va_end(again);
+    va_end(ap);
+    w->host.logger(w->host.componentEnvironment, instanceName ? instanceName : w->name, status,
+                   category ? category : status_category(status), "%s", text);
+    if (text != small)
+        free(text);
+}
+
+static void wrapped_step_finished(fmi2ComponentEnvironment env, fmi2Status status) {
+    Wrapped *w = (Wrapped *)env;
+    if (w->host.stepFinished != NULL)
+        w->host.stepFinished(w->host.componentEnvironment, status);
+}
+
 /* ---- exported FMI 2.0 functions ---------------------------------------------------------- */
 EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 
@@ -289,13 +343,47 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type type, fmi
                     load_error);
         return NULL;
     }
-    return inner.fmi2Instantiate(instanceName, type, guid, resources, functions, visible,
-                                 loggingOn);
+    Wrapped *w = NULL;
+    fmi2Component c;
+    if (functions != NULL && functions->logger != NULL && (w = calloc(1, sizeof *w)) != NULL) {
+        w->host = *functions;
+        w->mine = *functions;
+        w->mine.logger = wrapped_logger;
+        w->mine.stepFinished = functions->stepFinished ? wrapped_step_finished : NULL;
+        w->mine.componentEnvironment = w;
+        snprintf(w->name, sizeof w->name, "%s", instanceName ? instanceName : "");
+    }
+    c = inner.fmi2Instantiate(instanceName, type, guid, resources, w ? &w->mine : functions,
+                              visible, loggingOn);
+    if (w != NULL) {
+        if (c == NULL) {
+            free(w);
+        } else {
+            w->component = c;
+            pthread_mutex_lock(&load_lock);
+            w->next = wrapped_list;
+            wrapped_list = w;
+            pthread_mutex_unlock(&load_lock);
+        }
+    }
+    return c;
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c) {
-    if (c != NULL && inner.fmi2FreeInstance != NULL)
-        inner.fmi2FreeInstance(c);
+    Wrapped **p, *w = NULL;
+    if (c == NULL || inner.fmi2FreeInstance == NULL)
+        return;
+    inner.fmi2FreeInstance(c); /* may still log through the wrapper: free that afterwards */
+    pthread_mutex_lock(&load_lock);
+    for (p = &wrapped_list; *p != NULL; p = &(*p)->next) {
+        if ((*p)->component == c) {
+            w = *p;
+            *p = w->next;
+            break;
+        }
+    }
+    pthread_mutex_unlock(&load_lock);
+    free(w);
 }
 
 /* Every other function needs an instance, so pythonfmu's binary is loaded when it is called;

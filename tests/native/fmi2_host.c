@@ -1,7 +1,8 @@
 /*
  * A native FMI 2.0 co-simulation host for the tests: a C process with no Python in it that
  * loads FMU binaries the way FMIL-based tools do (dlopen with RTLD_NOW | RTLD_LOCAL) and runs
- * each instance through the state machine: instantiate, parameters, setupExperiment,
+ * each instance through the state machine: instantiate (loggingOn, as FMIL tools do),
+ * parameters, setupExperiment,
  * enter/exitInitializationMode, N doSteps on the grid t_k = k H with inputs set before each
  * step, getReal after initialisation and after every step, terminate, freeInstance.
  *
@@ -16,6 +17,8 @@
  *
  * Output (stdout): "python-in-process-before-load: yes|no", then one line per communication
  * point: t_k and every recorded output of every instance, in plan order, printed with %.17g.
+ * Messages the FMUs log go to stderr as "[instance][category][status N] message", with "?"
+ * for a NULL instance name or category.
  * Exit status: 0 on success, 3 if an FMI call failed, 2 on a bad plan.
  */
 #define _GNU_SOURCE
@@ -161,7 +164,7 @@ int main(int argc, char **argv) {
         u->set = (SetRealFn)sym(u, "fmi2SetReal");
         u->step = (DoStepFn)sym(u, "fmi2DoStep");
         u->free_ = (FreeFn)sym(u, "fmi2FreeInstance");
-        u->c = u->instantiate(u->name, 1 /* fmi2CoSimulation */, u->guid, u->uri, &cb, 0, 0);
+        u->c = u->instantiate(u->name, 1 /* fmi2CoSimulation */, u->guid, u->uri, &cb, 0, 1);
         if (u->c == NULL) {
             fprintf(stderr, "%s: fmi2Instantiate returned NULL\n", u->name);
             return 3;
