@@ -19,8 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from orchestrator.master import Master
-from orchestrator.reference_run import compare, reference_for, worst
+from orchestrator.cosim.comparison import compare, reference_for, worst
+from orchestrator.cosim.master import Master
 from orchestrator.scenario import load_scenario
 from slewgear import seed_loop
 from slewgear.reference import simulate

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.design_problem import design_problem
-from orchestrator.evaluation import evaluate, make_task
-from orchestrator.optimizer import fmu_hashes, start_client
+from orchestrator.design.evaluation import evaluate, make_task
+from orchestrator.design.optimizer import fmu_hashes, start_client
+from orchestrator.design.problem import design_problem
 from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

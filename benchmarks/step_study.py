@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.master import Master
-from orchestrator.reference_run import compare, reference_for, worst
+from orchestrator.cosim.comparison import compare, reference_for, worst
+from orchestrator.cosim.master import Master
 from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,55 +21,55 @@ def _cases(argv: list[str]) -> int:
 
 
 def _build(argv: list[str]) -> int:
-    from .build import main as build_main
+    from .fmu.build import main as build_main
 
     return build_main(argv)
 
 
 def _run(argv: list[str]) -> int:
-    from .commands import run_main
+    from .cosim.subcommands import run_main
 
     return run_main(argv)
 
 
 def _reference(argv: list[str]) -> int:
-    from .commands import reference_main
+    from .cosim.subcommands import reference_main
 
     return reference_main(argv)
 
 
 def _compare(argv: list[str]) -> int:
-    from .commands import compare_main
+    from .cosim.subcommands import compare_main
 
     return compare_main(argv)
 
 
 def _convergence(argv: list[str]) -> int:
-    from .commands import convergence_main
+    from .cosim.subcommands import convergence_main
 
     return convergence_main(argv)
 
 
 def _optimize(argv: list[str]) -> int:
-    from .optimize_command import optimize_main
+    from .design.command import optimize_main
 
     return optimize_main(argv)
 
 
 def _export_ssp(argv: list[str]) -> int:
-    from .ssp import main as ssp_main
+    from .export.ssp import main as ssp_main
 
     return ssp_main(argv)
 
 
 def _crosscheck(argv: list[str]) -> int:
-    from .crosscheck import main as crosscheck_main
+    from .fmu.crosscheck import main as crosscheck_main
 
     return crosscheck_main(argv)
 
 
 def _gear(argv: list[str]) -> int:
-    from .gear_export import main as gear_main
+    from .export.gear import main as gear_main
 
     return gear_main(argv)
 

@@ -12,14 +12,16 @@ import numpy as np
 
 from .gears import GearLaw, convexity, pitch_curves
 
-__all__ = ["plot_gear", "plot_single_beam_cases", "plot_two_beam_cases", "save_case_figures"]
+__all__ = ["headless_pyplot", "plot_gear", "plot_single_beam_cases", "plot_two_beam_cases",
+           "save_case_figures"]
 
 _STYLE = {"circular": dict(color="0.35", lw=1.0, ls="-", label="#1 circular 1:1"),
           "general": dict(color="tab:blue", lw=1.3, ls="--", label="#2 general noncircular"),
           "optimal": dict(color="tab:red", lw=2.2, ls="-", label="#3 optimal integrated")}
 
 
-def _pyplot():
+def headless_pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (no display needed), imported on first use."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -45,7 +47,7 @@ def plot_gear(law: GearLaw, path: Path, title: str = "") -> Path:
     Path
         ``path``.
     """
-    plt = _pyplot()
+    plt = headless_pyplot()
     pc = pitch_curves(law)
     rep = convexity(law)
     fig = plt.figure(figsize=(11, 4.2))
@@ -93,7 +95,7 @@ def plot_single_beam_cases(results: dict, path: Path, title: str = "") -> Path:
     title : str
         Figure title.
     """
-    plt = _pyplot()
+    plt = headless_pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(13, 7))
     panels = [("theta", 180 / np.pi, "(a) slew angle [deg]"),
               ("theta_dot", 1.0, "(b) slew rate [rad/s]"),
@@ -114,7 +116,7 @@ def plot_single_beam_cases(results: dict, path: Path, title: str = "") -> Path:
 
 def plot_two_beam_cases(results: dict, path: Path, title: str = "") -> Path:
     """Save a Fig 7 analogue: angles, rates, torques and modes of both beams, cases overlaid."""
-    plt = _pyplot()
+    plt = headless_pyplot()
     fig, axes = plt.subplots(5, 2, figsize=(11, 14))
     panels = [("theta[1]", 180 / np.pi, "(a) beam 1 angle [deg]"),
               ("theta[2]", 180 / np.pi, "(b) beam 2 relative angle [deg]"),

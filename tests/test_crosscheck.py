@@ -30,7 +30,7 @@ from fmpy.cross_check.validate_vendor_repo import (
 from fmpy.util import read_csv, read_ref_opt_file, write_csv
 
 import slewgear
-from orchestrator.crosscheck import EXPERIMENTS, main, write_crosscheck
+from orchestrator.fmu.crosscheck import EXPERIMENTS, main, write_crosscheck
 from slewgear.components import COMPONENTS
 
 MODELS = list(COMPONENTS)

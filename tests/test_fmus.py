@@ -69,7 +69,7 @@ def test_model_description_declares_units_and_structure(built_fmus, model):
 
 
 def test_build_is_reproducible(built_fmus, tmp_path):
-    from orchestrator.build import build_all
+    from orchestrator.fmu.build import build_all
 
     again = build_all(tmp_path, ["Controller"])[0]
     assert again.read_bytes() == built_fmus["Controller"].read_bytes()
@@ -335,10 +335,10 @@ def test_step_failure_is_a_discard_with_a_traceback_not_fatal(built_fmus):
 
 
 def test_port_tables_in_docs_are_current():
-    from orchestrator.fmu_docs import DOC, render
+    from orchestrator.fmu.port_docs import DOC, render
 
     text = DOC.read_text()
-    assert render(text) == text, "run: python -m orchestrator.fmu_docs"
+    assert render(text) == text, "run: python -m orchestrator.fmu.port_docs"
     for model in MODELS:
         assert f"### {model}" in text
 
@@ -350,7 +350,7 @@ def test_concurrent_first_use_builds_each_fmu_once_and_whole(tmp_path):
     import sys
     import zipfile
 
-    code = ("import sys; from orchestrator.build import ensure_built; "
+    code = ("import sys; from orchestrator.fmu.build import ensure_built; "
             "print(ensure_built('Controller', sys.argv[1]).stat().st_mtime_ns)")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

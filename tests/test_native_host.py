@@ -21,7 +21,7 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from orchestrator.native import NativeLoaderWarning
+from orchestrator.errors import NativeLoaderWarning
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="the native loader is built for linux64 only")
@@ -160,6 +160,24 @@ def test_a_failed_import_is_logged_with_a_category(host, extracted, tmp_path):
     assert "a fake numpy for this test" in proc.stderr
 
 
+def test_the_second_fmu_in_a_native_process_is_wrapped_too(host, extracted, tmp_path):
+    """The first FMU's loader brought Python in; the second still names NULL categories."""
+    import shutil
+
+    md, folder = extracted["FlexBeam"]
+    broken = tmp_path / "broken"
+    shutil.copytree(folder, broken)
+    (broken / "resources" / "slewgear_broken_slave.py").write_text(
+        'raise ImportError("this slave module cannot be imported")\n')
+    (broken / "resources" / "slavemodule.txt").write_text("slewgear_broken_slave")
+    proc = _run_host(host, tmp_path, {"beam": extracted["FlexBeam"], "broken": (md, broken)},
+                     _host_env())
+    assert proc.returncode == 3, (proc.returncode, proc.stderr)
+    logged = [line for line in proc.stderr.splitlines() if line.startswith("[broken]")]
+    assert logged and "[logStatusFatal][status 4]" in logged[0], proc.stderr
+    assert "this slave module cannot be imported" in proc.stderr
+
+
 def test_fmu_layout_loader_beside_pythonfmu_binary(built_fmus):
     for model in MODELS:
         with zipfile.ZipFile(built_fmus[model]) as zf:
@@ -171,7 +189,7 @@ def test_fmu_layout_loader_beside_pythonfmu_binary(built_fmus):
 
 
 def test_build_without_c_compiler_warns_and_keeps_pythonfmu_binary(tmp_path, monkeypatch):
-    from orchestrator.build import FMUS, build_fmu
+    from orchestrator.fmu.build import FMUS, build_fmu
 
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     spec = next(s for s in FMUS if s.model == "Controller")

@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.design_problem import design_problem
-from orchestrator.evaluation import evaluate as run_evaluation
-from orchestrator.evaluation import make_task
-from orchestrator.evaluation_log import EvaluationLog
-from orchestrator.fmi import InstancePool
-from orchestrator.master import Master
-from orchestrator.optimizer import Evaluator, fmu_hashes, optimize
+from orchestrator.cosim.master import Master
+from orchestrator.design.evaluation import evaluate as run_evaluation
+from orchestrator.design.evaluation import make_task
+from orchestrator.design.evaluation_log import EvaluationLog
+from orchestrator.design.optimizer import Evaluator, fmu_hashes, optimize
+from orchestrator.design.problem import design_problem
+from orchestrator.fmu.slave import InstancePool
 from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario
 from slewgear import paper
 
@@ -73,11 +73,11 @@ def states_at(problem, params, t):
 @pytest.fixture
 def fmu_env(built_fmus, monkeypatch):
     """Built-in model names resolve to the session's FMUs, in this process and children."""
-    import orchestrator.build
+    import orchestrator.fmu.build
 
     directory = Path(next(iter(built_fmus.values()))).parent
     monkeypatch.setenv("SLEWGEAR_FMU_DIR", str(directory))
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     return directory
 
@@ -199,7 +199,7 @@ def test_lqr_weights_parametrisation_gives_the_table2b_gain(fmu_env, tmp_path, b
 
 # -- one evaluation -----------------------------------------------------------------------------
 def test_point_objective_is_the_seed_cost_of_table3(fmu_env):
-    from orchestrator.evaluation import objective_terms
+    from orchestrator.design.evaluation import objective_terms
     from slewgear.objectives import seed_cost_single
 
     p = design_problem(load_scenario(SHIPPED))
@@ -214,7 +214,7 @@ def test_point_objective_is_the_seed_cost_of_table3(fmu_env):
 
 
 def test_trajectory_objectives_and_constraints_on_a_known_signal():
-    from orchestrator.evaluation import constraint_values, objective_terms
+    from orchestrator.design.evaluation import constraint_values, objective_terms
 
     t = np.linspace(0.0, 2.0, 2001)
     theta = (np.pi / 2) * (1 - np.exp(-3 * t))
@@ -282,7 +282,7 @@ def test_instance_pool_resets_instead_of_reinstantiating(fmu_env, tmp_path, buil
 # -- the loop --------------------------------------------------------------------------------
 def test_two_variable_problem_converges_on_a_two_worker_dask_cluster(fmu_env, tmp_path,
                                                                      built_fmus):
-    from orchestrator.optimizer import start_client
+    from orchestrator.design.optimizer import start_client
 
     raw = target_problem(tmp_path, built_fmus, t_k=0.3)
     raw["optimize"]["algorithm"]["fd_step"] = 1e-4
@@ -340,12 +340,12 @@ def test_cli_uses_an_existing_scheduler(fmu_env, tmp_path, built_fmus):
 
 def test_an_unreachable_scheduler_is_a_clear_error_and_leaves_nothing(fmu_env, tmp_path,
                                                                      monkeypatch, capsys):
-    import orchestrator.optimizer
+    import orchestrator.design.optimizer
 
     def refuse(scheduler=None, workers=None):
         raise OSError(f"Timed out trying to connect to {scheduler}")
 
-    monkeypatch.setattr(orchestrator.optimizer, "start_client", refuse)
+    monkeypatch.setattr(orchestrator.design.optimizer, "start_client", refuse)
     out = tmp_path / "o"
     code = main(["optimize", str(write(tmp_path, small_raw(tmp_path))), "--out", str(out),
                  "--scheduler", "tcp://127.0.0.1:9"])
@@ -378,7 +378,7 @@ def test_trust_constr_runs_within_its_budget(fmu_env, tmp_path, built_fmus):
 
 
 def test_a_worker_that_sees_another_fmu_stops_the_run(fmu_env, tmp_path, built_fmus):
-    from orchestrator.evaluation import EvaluationError
+    from orchestrator.errors import EvaluationError
 
     p = problem_of(small_raw(tmp_path), built_fmus, tmp_path)
     hashes = dict(fmu_hashes(p.evaluation), beam="0" * 64)
@@ -425,7 +425,7 @@ def test_cache_and_resume_never_simulate_a_design_twice(fmu_env, tmp_path, built
 
 
 def test_log_is_locked_and_a_torn_last_line_is_dropped(tmp_path):
-    from orchestrator.evaluation_log import LogError
+    from orchestrator.errors import LogError
 
     path = tmp_path / "e.jsonl"
     log = EvaluationLog.open(path, resume=False)

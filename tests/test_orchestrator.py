@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.master import Master
-from orchestrator.reference_run import compare, reference_for, worst
+from orchestrator.cosim.comparison import compare, reference_for, worst
+from orchestrator.cosim.master import Master
 from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,9 +64,9 @@ def test_jacobi_converges_at_first_order(tmp_path, built_fmus, monkeypatch):
     """Explicit Jacobi with zero-order hold, in its stable range (DC-motor drive, which the
     reflected rotor inertia makes far less stiff): ``orchestrate convergence`` halves H twice
     and reports the observed order, which must be 1 (0.8 to 1.2)."""
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     raw = json.loads(variant(tmp_path, "single_beam_circular", experiment__stop=1.0,
                              experiment__step=2e-3).read_text())
@@ -121,9 +121,9 @@ def test_time_grid_is_integer(tmp_path, built_fmus):
 
 
 def test_run_cli_writes_csv_json_and_plot(tmp_path, built_fmus, monkeypatch):
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     path = variant(tmp_path, "single_beam_optimal", experiment__stop=0.05)
     out = tmp_path / "run"
@@ -142,9 +142,9 @@ def test_run_cli_writes_csv_json_and_plot(tmp_path, built_fmus, monkeypatch):
 
 
 def test_reference_and_compare_cli(tmp_path, built_fmus, monkeypatch, capsys):
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     path = variant(tmp_path, "single_beam_circular", experiment__stop=0.05)
     out = tmp_path / "cmp"
@@ -265,9 +265,9 @@ BAD = [
 def test_bad_scenario_gives_one_clear_message_and_writes_nothing(tmp_path, built_fmus,
                                                                  monkeypatch, capsys, how,
                                                                  expect):
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     raw = json.loads((ROOT / "scenarios" / "single_beam_circular.json").read_text())
     raw["output_dir"] = str(tmp_path / "out")

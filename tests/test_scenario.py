@@ -516,7 +516,7 @@ def test_schema_is_valid_draft_2020_12_and_shipped():
     schema = load_schema()
     Draft202012Validator.check_schema(schema)
     assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
-    assert (ROOT / "orchestrator" / "scenario.schema.json").is_file()
+    assert (ROOT / "orchestrator" / "scenario" / "scenario.schema.json").is_file()
     assert not list(Draft202012Validator(schema).iter_errors(BASE))
 
 

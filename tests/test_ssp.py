@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from orchestrator.cli import main
-from orchestrator.results import read_csv
-from orchestrator.ssp import NS
+from orchestrator.cosim.results import read_csv
+from orchestrator.export.ssp import NS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -18,9 +18,9 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def jacobi_scenario(tmp_path, built_fmus, monkeypatch):
     """single_beam_general with the DC-motor drive and Jacobi at 1 ms (libcosim's algorithm)."""
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     raw = json.loads((ROOT / "scenarios" / "single_beam_general.json").read_text())
     raw["experiment"].update(stop=0.3, step=1e-3)
@@ -97,9 +97,9 @@ def _ssd(ssp):
 
 @pytest.fixture
 def shipped(built_fmus, monkeypatch):
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
     return lambda name: ROOT / "scenarios" / f"{name}.json"
 
@@ -132,7 +132,7 @@ def test_export_validates_against_the_ssp_schemas_and_carries_oms_annotation(
 
 
 def test_run_of_the_export_keeps_our_implicit_coupling(tmp_path, shipped):
-    from orchestrator.ssp import ssp_to_raw
+    from orchestrator.export.ssp import ssp_to_raw
 
     ssp = tmp_path / "general.ssp"
     assert main(["export-ssp", str(shipped("single_beam_general")), str(ssp)]) == 0
@@ -144,7 +144,7 @@ def test_run_of_the_export_keeps_our_implicit_coupling(tmp_path, shipped):
 
 
 def test_a_scenario_member_outside_the_archive_is_refused(tmp_path, shipped):
-    from orchestrator.ssp import ssp_to_raw
+    from orchestrator.export.ssp import ssp_to_raw
 
     ssp = tmp_path / "general.ssp"
     assert main(["export-ssp", str(shipped("single_beam_general")), str(ssp)]) == 0
@@ -172,7 +172,7 @@ def test_libcosim_at_the_advertised_step_ends_within_2_percent(tmp_path, shipped
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    from orchestrator.reference_run import reference_for
+    from orchestrator.cosim.comparison import reference_for
     from orchestrator.scenario import load_scenario
 
     ssp = tmp_path / f"{name}.ssp"

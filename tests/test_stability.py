@@ -1,12 +1,12 @@
-"""The explicit-coupling stability limit (orchestrator.stability) predicts what masters do."""
+"""The explicit-coupling stability limit (orchestrator.cosim.stability) predicts what masters do."""
 
 import json
 
 import numpy as np
 import pytest
 
+from orchestrator.cosim.stability import _SampledLoop, explicit_step_limit
 from orchestrator.scenario import load_scenario
-from orchestrator.stability import _SampledLoop, explicit_step_limit
 from slewgear.components import COMPONENTS
 
 from .test_ssp import ROOT
@@ -14,9 +14,9 @@ from .test_ssp import ROOT
 
 @pytest.fixture
 def scenario_of(built_fmus, monkeypatch, tmp_path):
-    import orchestrator.build
+    import orchestrator.fmu.build
 
-    monkeypatch.setattr(orchestrator.build, "ensure_built",
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
                         lambda model, out_dir=None: built_fmus[model])
 
     def load(name, **changes):
@@ -54,7 +54,7 @@ def test_limit_separates_stable_from_unstable_nonlinear_runs(scenario_of, algori
 
 def test_limit_predicts_the_fmu_master(scenario_of):
     """Our fmpy master with the FMUs, Gauss-Seidel, either side of the computed limit."""
-    from orchestrator.master import Master
+    from orchestrator.cosim.master import Master
 
     sc = scenario_of("single_beam_circular")
     limit = explicit_step_limit(sc, algorithms=["gauss-seidel"]).limit

@@ -16,7 +16,7 @@
  *      name for the build's X first and then other 3.X;
  *   2. starts that interpreter if nobody has (see ensure_interpreter: it is never finalised);
  *   3. loads pythonfmu's binary from this library's own directory and forwards every fmi2
- *      function to it, with the host's callbacks wrapped (see wrapped_logger).
+ *      function to it (in a native host with the host's callbacks wrapped: wrapped_logger).
  *
  * In a Python host steps 1 and 2 find the C API and a running interpreter and change nothing. If no libpython can be loaded,
  * fmi2Instantiate logs one fmi2Fatal message naming SLEWGEAR_LIBPYTHON and returns NULL.
@@ -33,6 +33,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 #include <wchar.h>
 
 #ifndef PYTHONFMU_BINARY
@@ -145,6 +146,11 @@ static struct {
 } inner;
 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
+/* 1: a Python host (its own interpreter); 0: a native host, Python brought in by a slewgear
+ * loader (this one, or that of another FMU in the process: the marker variable holds the pid
+ * of the process whose loader did it, so a child process does not inherit the answer). */
+static int python_host = -1;
+#define MARKER "SLEWGEAR_LOADER_PYTHON_PID"
 static char load_error[4096];
 
 static void set_error(const char *fmt, ...) {
@@ -159,8 +165,15 @@ static int ensure_python(void) {
     char tried[2048] = "";
     char name[64];
     const char *explicit_path = getenv("SLEWGEAR_LIBPYTHON");
-    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL)
+    char pid[32];
+    snprintf(pid, sizeof pid, "%ld", (long)getpid());
+    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) {
+        const char *marker = getenv(MARKER);
+        python_host = !(marker != NULL && strcmp(marker, pid) == 0);
         return 1;
+    }
+    python_host = 0;
+    setenv(MARKER, pid, 1);
     if (explicit_path != NULL && explicit_path[0] != '\0') {
         const char *why = "it has no Python C API";
         if (dlopen(explicit_path, RTLD_NOW | RTLD_GLOBAL) == NULL)
@@ -271,12 +284,15 @@ static int ensure_loaded(void) {
     return ok;
 }
 
-/* ---- the host's callbacks, wrapped ----------------------------------------------------------
+/* ---- the host's callbacks, wrapped (native hosts only) ------------------------------------
  * pythonfmu 0.7 logs some messages (a failed import of the slave module, for one) with a NULL
  * category, and hosts that build a string from it crash (OMSimulator: std::logic_error, abort).
- * Each instance gets callbacks of its own that format the message, substitute the status's
- * log category and the instance name where pythonfmu passes NULL, and call the host's logger
- * with "%s". */
+ * It also passes every message as the format string, without arguments, so a '%' in a Python
+ * traceback would be read as a conversion by a C host's printf. In a process where the loader
+ * brought Python in, each instance gets callbacks of its own that pass the message as "%s" with
+ * the text as its argument, and substitute the status's log category and the instance name
+ * where pythonfmu passes NULL. A Python host's callbacks (fmpy's take the message as plain
+ * text) are passed through unchanged. */
 typedef struct Wrapped {
     fmi2CallbackFunctions mine;
     fmi2CallbackFunctions host;
@@ -300,23 +316,9 @@ static const char *status_category(fmi2Status status) {
 static void wrapped_logger(fmi2ComponentEnvironment env, fmi2String instanceName,
                            fmi2Status status, fmi2String category, fmi2String message, ...) {
     Wrapped *w = (Wrapped *)env;
-    char small[1024];
-    char *text = small;
-    int n;
-    va_list ap, again;
-    va_start(ap, message);
-    va_copy(again, ap);
-    n = vsnprintf(small, sizeof small, message ? message : "", ap);
-    if (n >= (int)sizeof small && (text = malloc((size_t)n + 1)) != NULL)
-        vsnprintf(text, (size_t)n + 1, message, again);
-    else if (text == NULL)
-        text = small; /* out of memory: the truncated message */
-    va_end(again);
-    va_end(ap);
     w->host.logger(w->host.componentEnvironment, instanceName ? instanceName : w->name, status,
-                   category ? category : status_category(status), "%s", text);
-    if (text != small)
-        free(text);
+                   category ? category : status_category(status), "%s",
+                   message ? message : "");
 }
 
 static void wrapped_step_finished(fmi2ComponentEnvironment env, fmi2Status status) {
@@ -345,7 +347,8 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type type, fmi
     }
     Wrapped *w = NULL;
     fmi2Component c;
-    if (functions != NULL && functions->logger != NULL && (w = calloc(1, sizeof *w)) != NULL) {
+    if (python_host == 0 && functions != NULL && functions->logger != NULL &&
+        (w = calloc(1, sizeof *w)) != NULL) {
         w->host = *functions;
         w->mine = *functions;
         w->mine.logger = wrapped_logger;

@@ -11,6 +11,7 @@
  * PLAN is a text file, one directive a line:
  *   fmu BINARY RESOURCE_URI GUID NAME   start an instance (the lines below belong to it)
  *   param VR VALUE                      fmi2SetReal of a parameter before setupExperiment
+ *   iparam VR VALUE                     fmi2SetInteger of a parameter before setupExperiment
  *   input VR A B W                      input VR = A + B sin(W t_k), set before each doStep
  *   output VR                           record this Real
  *   run H N                             communication step [s] and number of steps
@@ -48,6 +49,8 @@ typedef fmi2Status (*ModeFn)(fmi2Component);
 typedef fmi2Status (*RealFn)(fmi2Component, const fmi2ValueReference *, size_t, double *);
 typedef fmi2Status (*SetRealFn)(fmi2Component, const fmi2ValueReference *, size_t,
                                 const double *);
+typedef fmi2Status (*SetIntegerFn)(fmi2Component, const fmi2ValueReference *, size_t,
+                                   const int *);
 typedef fmi2Status (*DoStepFn)(fmi2Component, double, double, int);
 typedef void (*FreeFn)(fmi2Component);
 
@@ -63,10 +66,12 @@ typedef struct {
     ModeFn enter, exit_, terminate;
     RealFn get;
     SetRealFn set;
+    SetIntegerFn set_integer;
     DoStepFn step;
     FreeFn free_;
-    size_t np, ni, no;
-    fmi2ValueReference pvr[MAXV], ivr[MAXV], ovr[MAXV];
+    size_t np, nip, ni, no;
+    fmi2ValueReference pvr[MAXV], ipvr[MAXV], ivr[MAXV], ovr[MAXV];
+    int ipval[MAXV];
     double pval[MAXV], a[MAXV], b[MAXV], w[MAXV];
 } Unit;
 
@@ -124,6 +129,9 @@ int main(int argc, char **argv) {
             if (sscanf(line + 4, "%4095s %4095s %127s %127s", u->binary, u->uri, u->guid,
                        u->name) != 4)
                 return 2;
+        } else if (u && sscanf(line, "iparam %u %lf", &vr, &v) == 2 && u->nip < MAXV) {
+            u->ipvr[u->nip] = vr;
+            u->ipval[u->nip++] = (int)v;
         } else if (u && sscanf(line, "param %u %lf", &vr, &v) == 2 && u->np < MAXV) {
             u->pvr[u->np] = vr;
             u->pval[u->np++] = v;
@@ -162,6 +170,7 @@ int main(int argc, char **argv) {
         u->terminate = (ModeFn)sym(u, "fmi2Terminate");
         u->get = (RealFn)sym(u, "fmi2GetReal");
         u->set = (SetRealFn)sym(u, "fmi2SetReal");
+        u->set_integer = (SetIntegerFn)sym(u, "fmi2SetInteger");
         u->step = (DoStepFn)sym(u, "fmi2DoStep");
         u->free_ = (FreeFn)sym(u, "fmi2FreeInstance");
         u->c = u->instantiate(u->name, 1 /* fmi2CoSimulation */, u->guid, u->uri, &cb, 0, 1);
@@ -171,6 +180,9 @@ int main(int argc, char **argv) {
         }
         if (u->np)
             check(u, "fmi2SetReal (parameters)", u->set(u->c, u->pvr, u->np, u->pval));
+        if (u->nip)
+            check(u, "fmi2SetInteger (parameters)",
+                  u->set_integer(u->c, u->ipvr, u->nip, u->ipval));
         check(u, "fmi2SetupExperiment", u->setup(u->c, 0, 0.0, 0.0, 1, h * (double)n));
         check(u, "fmi2EnterInitializationMode", u->enter(u->c));
         check(u, "fmi2ExitInitializationMode", u->exit_(u->c));

@@ -34,7 +34,9 @@ import time
 
 import numpy as np
 
-__all__ = ["BLOW_UP", "EvaluationError", "make_task", "task_key", "evaluate",
+from ..errors import EvaluationError
+
+__all__ = ["BLOW_UP", "make_task", "task_key", "evaluate",
            "objective_terms", "constraint_values"]
 
 BLOW_UP = 1e6
@@ -44,10 +46,6 @@ FEASIBILITY_TOLERANCE = 1e-9
 """Constraint values >= -this count as satisfied."""
 
 _WORKER: dict = {"scenarios": {}, "pool": None}
-
-
-class EvaluationError(RuntimeError):
-    """An evaluation could not be attempted at all (an environment fault, not a bad design)."""
 
 
 def _canonical(obj) -> str:
@@ -80,7 +78,7 @@ def make_task(problem, parameters: dict, fmu_hashes: dict) -> dict:
 
 
 def _scenario(task):
-    from .scenario import parse_scenario
+    from ..scenario import parse_scenario
 
     skey = hashlib.sha256(_canonical(task["raw"]).encode()).hexdigest()
     cache = _WORKER["scenarios"]
@@ -90,8 +88,9 @@ def _scenario(task):
     return cache[skey]
 
 
-def _pool():
-    from .fmi import InstancePool
+def worker_pool():
+    """The :class:`~orchestrator.fmu.slave.InstancePool` of this process (one per Dask worker)."""
+    from ..fmu.slave import InstancePool
 
     if _WORKER["pool"] is None:
         _WORKER["pool"] = InstancePool()
@@ -99,7 +98,7 @@ def _pool():
 
 
 def _check_fmus(scenario, hashes: dict) -> None:
-    from .fmi import FmuUnit
+    from ..fmu.slave import FmuUnit
 
     for name, inst in scenario.instances.items():
         sha = FmuUnit.load(inst.fmu).sha256
@@ -118,13 +117,13 @@ def _static_constraints(scenario, constraints) -> dict[str, float]:
         ratio_margin,
     )
 
-    from .reference_run import _component
+    from ..cosim.comparison import component_for
 
     built = {}
 
     def component(name):  # each instance's component is built (and validated) once
         if name not in built:
-            built[name] = _component(scenario, name)
+            built[name] = component_for(scenario, name)
         return built[name]
 
     out = {}
@@ -232,10 +231,10 @@ def evaluate(task: dict) -> dict:
     """
     from slewgear.params import ParameterError
 
-    from .design_problem import constraint_names
-    from .fmi import CoSimulationError
-    from .master import Master
-    from .scenario import ScenarioError
+    from ..cosim.master import Master
+    from ..errors import CoSimulationError
+    from ..scenario import ScenarioError
+    from .problem import constraint_names
 
     start = time.perf_counter()
     rec = {"key": task["key"], "status": "ok", "message": "", "objective": None, "terms": {},
@@ -243,7 +242,7 @@ def evaluate(task: dict) -> dict:
            "worker": f"{socket.gethostname()}:{os.getpid()}"}
     base = _scenario(task)
     _check_fmus(base, task["fmu_hashes"])
-    pool = _pool()
+    pool = worker_pool()
     values = {}
     try:
         sc = base.with_parameters(task["parameters"])

@@ -14,7 +14,7 @@ from slewgear.components import COMPONENTS, ports_markdown
 
 __all__ = ["render", "DOC", "main"]
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "fmus.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "fmus.md"
 _SECTION = re.compile(r"(<!-- ports:(\w+) -->\n)(.*?)(<!-- /ports -->)", re.S)
 
 

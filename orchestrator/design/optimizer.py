@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .evaluation import EvaluationError, evaluate, make_task
+from ..errors import EvaluationError
+from .evaluation import evaluate, make_task
 
 __all__ = ["FAILED_VALUE", "BudgetExhausted", "Evaluator", "OptimizeResult", "optimize",
            "start_client"]

@@ -37,6 +37,11 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..errors import BuildError, FmuDescriptionError
+from ..files import atomic_write_bytes, atomic_write_text
+from .build import FMUS, REPO, default_build_dir, ensure_built
+from .description import read_description
+
 __all__ = ["Experiment", "EXPERIMENTS", "write_crosscheck", "default_out_dir", "main"]
 
 _HALF_PI = math.pi / 2
@@ -146,8 +151,6 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 def default_out_dir() -> Path:
     """Where ``orchestrate crosscheck`` writes by default: ``build/crosscheck`` in the checkout."""
-    from .build import REPO
-
     return REPO / "build" / "crosscheck"
 
 
@@ -219,10 +222,8 @@ def write_crosscheck(model: str, fmu_path, out_dir) -> list[Path]:
     ValueError
         If the experiment's inputs do not match the FMU's inputs, or a value is not finite.
     """
-    import fmpy
+    import fmpy  # the simulation: imported by the command that needs it
     from fmpy.util import read_csv
-
-    from .results import atomic_write_bytes, atomic_write_text
 
     try:
         exp = EXPERIMENTS[model]
@@ -230,12 +231,15 @@ def write_crosscheck(model: str, fmu_path, out_dir) -> list[Path]:
         raise KeyError(f"no cross-check experiment for model {model!r}: expected one of "
                        f"{list(EXPERIMENTS)}") from None
     fmu_path = Path(fmu_path)
-    md = fmpy.read_model_description(str(fmu_path))
-    if md.coSimulation is None or md.coSimulation.modelIdentifier != model:
+    try:
+        md = read_description(fmu_path)
+    except FmuDescriptionError as exc:
+        raise ValueError(str(exc)) from None
+    if md.identifier != model:
         raise ValueError(f"{fmu_path}: expected a co-simulation FMU with model identifier "
                          f"{model!r}")
-    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
-    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    inputs = [v.name for v in md.of_causality("input")]
+    outputs = [v.name for v in md.of_causality("output")]
     if set(exp.inputs) != set(inputs):
         raise ValueError(f"{model}: experiment inputs: expected {inputs} but found "
                          f"{list(exp.inputs)}")
@@ -280,8 +284,6 @@ def main(argv=None) -> int:
     int
         0 on success, 1 if an FMU could not be built or simulated, 2 on bad usage.
     """
-    from .build import FMUS, BuildError, default_build_dir, ensure_built
-
     known = [s.model for s in FMUS]
     parser = argparse.ArgumentParser(
         prog="orchestrate crosscheck",

@@ -13,57 +13,15 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 import platform
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "lock_file", "write_csv", "write_results",
-           "read_csv", "versions"]
+from ..files import atomic_write_text, json_default
 
-
-def lock_file(fh, blocking: bool = True) -> None:
-    """Exclusive ``flock`` on an open file, held until the file is closed.
-
-    POSIX only; elsewhere a no-op. With ``blocking=False`` a file another process holds
-    raises :class:`OSError` (``BlockingIOError``) at once.
-    """
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - Windows
-        return
-    fcntl.flock(fh.fileno(), fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are ordinary files
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    """Text version of :func:`atomic_write_bytes` (UTF-8)."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
+__all__ = ["write_csv", "write_results", "read_csv", "versions"]
 
 
 def write_csv(path: Path, t, data: dict) -> Path:
@@ -152,7 +110,7 @@ def write_results(out_dir: Path, result, scenario, units: dict, fmu_hashes: dict
     if extra:
         sidecar.update(extra)
     json_path = atomic_write_text(out_dir / "results.json",
-                                  json.dumps(sidecar, indent=2, default=_jsonable) + "\n")
+                                  json.dumps(sidecar, indent=2, default=json_default) + "\n")
     return {"csv": csv_path, "json": json_path}
 
 
@@ -164,13 +122,3 @@ def _trace_summary(trace: list) -> dict:
     return {"steps": len(trace), "iterations_mean": float(its.mean()),
             "iterations_max": int(its.max()), "residual_max": float(res.max()),
             "jacobians": int(sum(r["jacobians"] for r in trace))}
-
-
-def _jsonable(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

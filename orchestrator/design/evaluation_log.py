@@ -11,37 +11,13 @@ completed evaluation is in the file exactly once.
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
-from .results import lock_file
+from ..errors import LogError
+from ..files import finite_json, from_finite_json, lock_file
 
-__all__ = ["EvaluationLog", "LogError"]
-
-
-class LogError(ValueError):
-    """The log file cannot be used (unreadable line in the middle, another problem's log)."""
-
-
-def _jsonable(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "item"):  # numpy scalar
-        return _jsonable(x.item())
-    return x
-
-
-def _number(x):
-    if x == "inf":
-        return math.inf
-    if x == "-inf":
-        return -math.inf
-    return math.nan if x is None else x
+__all__ = ["EvaluationLog"]
 
 
 class EvaluationLog:
@@ -112,13 +88,14 @@ class EvaluationLog:
                 fh.write("\n")
                 fh.flush()
         for rec in records:
-            rec["objective"] = _number(rec.get("objective"))
-            rec["constraints"] = {k: _number(v) for k, v in rec.get("constraints", {}).items()}
+            rec["objective"] = from_finite_json(rec.get("objective"))
+            rec["constraints"] = {k: from_finite_json(v)
+                                  for k, v in rec.get("constraints", {}).items()}
         return cls(path, records, fh)
 
     def append(self, record: dict) -> None:
         """Write one record as a line and make it durable before returning."""
-        self._fh.write(json.dumps(_jsonable(record), sort_keys=False) + "\n")
+        self._fh.write(json.dumps(finite_json(record), sort_keys=False) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
         self.records.append(record)

@@ -41,18 +41,13 @@ from pathlib import Path
 import slewgear
 from slewgear.components import COMPONENTS
 
-from .native import (
-    LOADER_SOURCE,
-    NativeLoaderWarning,
-    compile_loader,
-    inner_binary_name,
-    platform_dir,
-)
+from ..errors import BuildError, NativeLoaderWarning
+from .native import LOADER_SOURCE, compile_loader, inner_binary_name, platform_dir
 
-__all__ = ["FmuSpec", "FMUS", "BuildError", "build_fmu", "build_all", "ensure_built",
+__all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "ensure_built",
            "default_build_dir", "main"]
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 FMU_SOURCES = REPO / "fmus"
 _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 
@@ -89,10 +84,6 @@ def default_build_dir() -> Path:
     """
     env = os.environ.get("SLEWGEAR_FMU_DIR")
     return Path(env).expanduser().resolve() if env else REPO / "build" / "fmus"
-
-
-class BuildError(RuntimeError):
-    """An FMU could not be built; the message carries pythonfmu's output."""
 
 
 _BUILD_ONE = """
@@ -234,7 +225,7 @@ def ensure_built(model: str, out_dir: Path | None = None) -> Path:
 @contextlib.contextmanager
 def _build_lock(out_dir: Path):
     """Exclusive lock on ``out_dir/.build.lock`` while building (POSIX; none elsewhere)."""
-    from .results import lock_file
+    from ..files import lock_file
 
     with open(out_dir / ".build.lock", "a") as fh:
         lock_file(fh)  # released when the file closes

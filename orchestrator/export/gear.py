@@ -55,6 +55,8 @@ from slewgear.gears import (
 )
 from slewgear.params import ParameterError
 
+from ..errors import GearInputError, NonConvexGearError
+
 __all__ = [
     "CSV_COLUMNS",
     "CURVES",
@@ -63,8 +65,6 @@ __all__ = [
     "CONVEXITY_SAMPLES",
     "FILES",
     "GearExport",
-    "GearInputError",
-    "NonConvexGearError",
     "LawSpec",
     "motor_gear_defaults",
     "build_law",
@@ -115,18 +115,6 @@ _FORMULAS = {
 _UNITS = {"c1": "rad", "c2": "rad", "C": "m", "min_ratio": "1", "theta_max": "rad",
           "gear_law": "1"}
 _PROG = "orchestrate gear"
-
-
-class GearInputError(ValueError):
-    """Unusable input (a missing file, a malformed scenario or table) other than a parameter."""
-
-
-class NonConvexGearError(RuntimeError):
-    """A non-convex gear refused under ``strict``; ``warnings`` are the per-curve lines."""
-
-    def __init__(self, warnings: list[str]):
-        self.warnings = list(warnings)
-        super().__init__("; ".join(self.warnings))
 
 
 @dataclass

@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .fmi import CoSimulationError, FMIStatusError, FmuUnit, InstancePool, Slave
+from ..errors import CoSimulationError, FMIStatusError
+from ..fmu.slave import FmuUnit, InstancePool, Slave
 
 __all__ = ["CoSimResult", "Master", "run_scenario"]
 

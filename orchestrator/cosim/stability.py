@@ -57,13 +57,13 @@ class _SampledLoop:
     """The one-step map of a scenario's sampled co-simulation, on the components."""
 
     def __init__(self, scenario):
+        from .comparison import component_for
         from .master import Master
-        from .reference_run import _component
 
         graph = Master(scenario)  # reads the model descriptions; instantiates nothing
         self.names = graph.names
         self.order = graph.order
-        self.comps = [_component(scenario, n) for n in self.names]
+        self.comps = [component_for(scenario, n) for n in self.names]
         index = {n: i for i, n in enumerate(self.names)}
         self.links = [(index[c.source], c.source_var, index[c.target], c.target_var)
                       for c in scenario.connections]

@@ -31,9 +31,8 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from fmpy import read_model_description
-
-from .results import atomic_write_bytes
+from ..files import atomic_write_bytes
+from ..fmu.description import read_description
 
 __all__ = ["export_ssp", "ssp_to_raw", "main", "NS", "SCENARIO_MEMBER", "ExportedStep"]
 
@@ -71,8 +70,8 @@ class ExportedStep:
 
 def exported_step(scenario, margin: float = 2.0) -> ExportedStep:
     """The fixed step to advertise for explicit masters (see the module notes)."""
-    from .fmi import CoSimulationError
-    from .stability import explicit_step_limit, stable_export_step
+    from ..cosim.stability import explicit_step_limit, stable_export_step
+    from ..errors import CoSimulationError
 
     own = float(scenario.coupling.step)
     try:
@@ -131,18 +130,17 @@ def export_ssp(scenario, path: Path, step: ExportedStep | None = None) -> Path:
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     sources = {}
     for name, inst in scenario.instances.items():
-        md = read_model_description(str(inst.fmu))
+        md = read_description(inst.fmu)
         source = f"resources/{name}_{Path(inst.fmu).name}"
         sources[source] = Path(inst.fmu)
         comp = ET.SubElement(elements, _q("ssd", "Component"),
                              {"name": name, "source": source,
                               "type": "application/x-fmu-sharedlibrary"})
         connectors = ET.SubElement(comp, _q("ssd", "Connectors"))
-        for v in md.modelVariables:
-            if v.causality in ("input", "output", "parameter"):
-                c = ET.SubElement(connectors, _q("ssd", "Connector"),
-                                  {"name": v.name, "kind": v.causality})
-                _typed(c, v.type)
+        for v in md.of_causality("input", "output", "parameter"):
+            c = ET.SubElement(connectors, _q("ssd", "Connector"),
+                              {"name": v.name, "kind": v.causality})
+            _typed(c, v.type)
         if inst.parameters:
             binding = ET.SubElement(ET.SubElement(comp, _q("ssd", "ParameterBindings")),
                                     _q("ssd", "ParameterBinding"))
@@ -150,10 +148,9 @@ def export_ssp(scenario, path: Path, step: ExportedStep | None = None) -> Path:
             pset = ET.SubElement(values, _q("ssv", "ParameterSet"),
                                  {"version": "1.0", "name": f"{name}_parameters"})
             params = ET.SubElement(pset, _q("ssv", "Parameters"))
-            kinds = {v.name: v.type for v in md.modelVariables}
             for pname, value in inst.parameters.items():
                 p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": pname})
-                kind = kinds[pname]
+                kind = md.variables[pname].type
                 _typed(p, kind, int(value) if kind in ("Integer", "Enumeration")
                        else float(value))
     conns = ET.SubElement(system, _q("ssd", "Connections"))
@@ -323,7 +320,7 @@ def main(argv=None) -> int:
                    help="safety factor between the explicit stability limit and the "
                         "advertised step (default 2)")
     args = p.parse_args(argv)
-    from .scenario import ScenarioError, load_scenario
+    from ..scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

@@ -17,15 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .scenario import (
-    Problem,
-    Scenario,
-    ScenarioError,
-    _lookup,
-    _num,
-    _read_model,
-    parse_scenario,
-)
+from ..errors import FmuDescriptionError, Problem, ScenarioError
+from ..fmu.description import read_description
+from ..scenario import Scenario, parse_scenario
+from ..scenario.messages import number_text
+from ..scenario.variables import lookup_variable
 
 __all__ = ["DesignVariable", "DesignProblem", "design_problem", "resolved_raw",
            "constraint_names",
@@ -180,14 +176,14 @@ class DesignProblem:
         return params
 
     def _structure(self, params):
-        from .reference_run import _component
+        from ..cosim.comparison import component_for
 
         beam = self.scenario.reference["beam"]
         own = {k: v for k, v in params.items() if k.startswith(beam + ".")}
         key = tuple(sorted(own.items()))
         if key not in self._structure_cache:
             sc = self.scenario.with_parameters(own) if own else self.scenario
-            self._structure_cache[key] = _component(sc, beam).structure
+            self._structure_cache[key] = component_for(sc, beam).structure
         return self._structure_cache[key]
 
     def constraint_names(self) -> list[str]:
@@ -267,8 +263,8 @@ def design_problem(scenario: Scenario) -> DesignProblem:
     models = {}
     for name, inst in scenario.instances.items():
         try:
-            models[name] = _read_model(inst.fmu)
-        except Exception:  # noqa: BLE001 - the loader has already reported unreadable FMUs
+            models[name] = read_description(inst.fmu)
+        except FmuDescriptionError:  # the loader has already reported unreadable FMUs
             pass
     names = list(scenario.instances)
     reg = opt.get("regulator")
@@ -288,8 +284,8 @@ def design_problem(scenario: Scenario) -> DesignProblem:
     def on_grid(path, t):
         k = (t - t0) / step
         if t <= t0 or abs(k - round(k)) > _GRID_TOL * max(1.0, k):
-            add(path, f"expected an instant after start = {_num(t0)} s on the communication "
-                      f"grid (step {_num(step)} s) but found {_num(t)}")
+            add(path, f"expected an instant after start = {number_text(t0)} s on the communication "
+                      f"grid (step {number_text(step)} s) but found {number_text(t)}")
             return False
         return True
 
@@ -302,7 +298,7 @@ def design_problem(scenario: Scenario) -> DesignProblem:
                       f"{inst!r}")
             return
         if inst in models:
-            _, msg = _lookup(models[inst], inst, var, "output")
+            _, msg = lookup_variable(models[inst], inst, var, "output")
             if msg:
                 add(path, msg)
                 return
@@ -346,7 +342,7 @@ def design_problem(scenario: Scenario) -> DesignProblem:
                                     f"{name!r}")
                 continue
             if inst in models:
-                mv, msg = _lookup(models[inst], inst, var, "settable")
+                mv, msg = lookup_variable(models[inst], inst, var, "settable")
                 if msg:
                     add(path + ".name", msg)
                     continue
@@ -360,8 +356,8 @@ def design_problem(scenario: Scenario) -> DesignProblem:
                                                  else v[which] > limit)
                     if bad:
                         add(f"{path}.{which}", f"expected a bound inside the FMU's range of "
-                                               f"{name} ({which} limit {_num(limit)}) but "
-                                               f"found {_num(v[which])}")
+                                               f"{name} ({which} limit {number_text(limit)}) but "
+                                               f"found {number_text(v[which])}")
             if reg is not None and inst == reg["controller"] and var.startswith("G["):
                 add(path + ".name", f"expected no gain variables when the regulator is "
                                     f"parameterised by LQR weights but found {name!r}")
@@ -375,14 +371,15 @@ def design_problem(scenario: Scenario) -> DesignProblem:
         lo, hi = float(v["lower"]), float(v["upper"])
         scale = v.get("scale", "linear")
         if not lo < hi:
-            add(path + ".upper", f"expected upper > lower = {_num(lo)} but found {_num(hi)}")
+            add(path + ".upper", f"expected upper > lower = {number_text(lo)} but found "
+                                 f"{number_text(hi)}")
             continue
         if scale == "log" and lo <= 0:
-            add(path + ".lower", f"expected lower > 0 for scale 'log' but found {_num(lo)}")
+            add(path + ".lower", f"expected lower > 0 for scale 'log' but found {number_text(lo)}")
             continue
         if not lo <= start <= hi:
-            add(path + ".start", f"expected a start in [{_num(lo)}, {_num(hi)}] but found "
-                                 f"{_num(start)}")
+            add(path + ".start", f"expected a start in [{number_text(lo)}, {number_text(hi)}] "
+                                 f"but found {number_text(start)}")
             continue
         variables.append(DesignVariable(name, lo, hi, float(start), scale))
 
@@ -439,8 +436,8 @@ def design_problem(scenario: Scenario) -> DesignProblem:
             if "lower" not in con and "upper" not in con:
                 add(path, "expected 'lower', 'upper' or both but found neither")
             elif "lower" in con and "upper" in con and not con["lower"] <= con["upper"]:
-                add(path + ".upper", f"expected upper >= lower = {_num(con['lower'])} but "
-                                     f"found {_num(con['upper'])}")
+                add(path + ".upper", f"expected upper >= lower = {number_text(con['lower'])} but "
+                                     f"found {number_text(con['upper'])}")
             if "time" in con:
                 if on_grid(path + ".time", float(con["time"])):
                     last.append(float(con["time"]))
@@ -468,8 +465,8 @@ def design_problem(scenario: Scenario) -> DesignProblem:
         late = [t for t in last if t > stop + _GRID_TOL]
         if late:
             add(".evaluation.stop", f"expected a stop at or after every instant the objective "
-                                    f"and constraints read (latest {_num(max(late))} s) but "
-                                    f"found {_num(stop)}")
+                                    f"and constraints read (latest {number_text(max(late))} s) but "
+                                    f"found {number_text(stop)}")
 
     alg = dict(opt.get("algorithm", {}))
     if problems:

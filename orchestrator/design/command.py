@@ -93,7 +93,7 @@ def _fingerprint_mismatch(out: Path, problem) -> str | None:
 
 
 def _write_fingerprint(out: Path, problem) -> None:
-    from .results import atomic_write_text
+    from ..files import atomic_write_text
 
     atomic_write_text(out / "problem.json", json.dumps(_fingerprint(problem), indent=2) + "\n")
 
@@ -138,8 +138,8 @@ def _failed_case(exc) -> dict:
 
 
 def _simulate_cases(client, problem, result, progress: bool) -> dict:
-    from .design_problem import resolved_raw
-    from .optimize_report import simulate_case
+    from .problem import resolved_raw
+    from .report import simulate_case
 
     sc = problem.scenario
     scenario_raw, fmu_files = resolved_raw(sc)
@@ -181,12 +181,12 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
 
 def optimize_main(argv=None) -> int:
     """Run ``orchestrate optimize``; see ``--help``."""
-    from .design_problem import design_problem
-    from .evaluation import EvaluationError
-    from .evaluation_log import EvaluationLog, LogError
-    from .optimize_report import optimized_scenario, write_report
+    from ..errors import EvaluationError, LogError
+    from ..scenario import ScenarioError, load_scenario
+    from .evaluation_log import EvaluationLog
     from .optimizer import Evaluator, optimize, start_client
-    from .scenario import ScenarioError, load_scenario
+    from .problem import design_problem
+    from .report import optimized_scenario, write_report
 
     args = _parser().parse_args(argv)
     try:

@@ -25,18 +25,14 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
-__all__ = ["LOADER_SOURCE", "LIBPYTHON_VARIABLE", "NativeLoaderWarning", "build_libpython",
+__all__ = ["LOADER_SOURCE", "LIBPYTHON_VARIABLE", "build_libpython",
            "compile_loader", "inner_binary_name", "platform_dir"]
 
-LOADER_SOURCE = Path(__file__).resolve().parents[1] / "fmus" / "native" / "slewgear_loader.c"
+LOADER_SOURCE = Path(__file__).resolve().parents[2] / "fmus" / "native" / "slewgear_loader.c"
 """The loader's C source (one file, no dependency beyond libc, libdl and libpthread)."""
 
 LIBPYTHON_VARIABLE = "SLEWGEAR_LIBPYTHON"
 """Environment variable that names the libpython a native host should load."""
-
-
-class NativeLoaderWarning(UserWarning):
-    """The native loader could not be compiled; the FMU keeps pythonfmu's binary alone."""
 
 
 def platform_dir() -> str | None:

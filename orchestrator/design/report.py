@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluation_log import _jsonable
-from .results import atomic_write_bytes, atomic_write_text
+from ..files import atomic_write_bytes, atomic_write_text, finite_json
 
 __all__ = ["optimized_scenario", "simulate_case", "case_table", "write_report"]
 
@@ -30,8 +29,8 @@ _DECIMATE_TO = 2000  # points kept per signal for the case plots and tables
 
 def optimized_scenario(problem, parameters: dict, out_dir: Path) -> dict:
     """The raw scenario of the optimised design (loads with :func:`load_scenario`)."""
-    from .design_problem import resolved_raw
-    from .scenario import parse_scenario
+    from ..scenario import parse_scenario
+    from .problem import resolved_raw
 
     raw, fmu_files = resolved_raw(problem.scenario.with_parameters(parameters))
     raw.pop("cases", None)
@@ -55,13 +54,13 @@ def simulate_case(raw: dict, source: str, overrides: dict) -> dict:
         about 2000 points), ``peaks`` (max |signal| over the full-rate run), ``final`` (last
         value), ``terms`` (the objective terms on this trajectory).
     """
-    from .evaluation import _pool, objective_terms
-    from .master import Master
-    from .scenario import parse_scenario
+    from ..cosim.master import Master
+    from ..scenario import parse_scenario
+    from .evaluation import objective_terms, worker_pool
 
     sc = parse_scenario(raw["scenario"], source, resolve_fmu=raw["fmu_files"].__getitem__)
     sc = sc.with_parameters(overrides)
-    res = Master(sc, pool=_pool()).run()
+    res = Master(sc, pool=worker_pool()).run()
     every = max(1, res.t.size // _DECIMATE_TO)
     out = {"status": res.status, "message": res.message, "t": res.t[::every],
            "data": {s: v[::every] for s, v in res.data.items()},
@@ -118,9 +117,9 @@ def _md_table(rows: list[dict]) -> str:
 
 
 def _plot_history(path: Path, history: list[dict], title: str) -> None:
-    from slewgear.figures import _pyplot
+    from slewgear.figures import headless_pyplot
 
-    plt = _pyplot()
+    plt = headless_pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     ids = np.arange(len(history))
     f = np.array([h["objective"] if h["objective"] is not None else np.nan for h in history],
@@ -167,7 +166,7 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
     rows = case_table(cases, signals)
     if rows:
         atomic_write_text(out_dir / "cases.csv", _csv(rows))
-        from .plots import plot_results
+        from ..cosim.plots import plot_results
 
         runs = {c: (np.asarray(r["t"]), {k: np.asarray(v) for k, v in r["data"].items()})
                 for c, r in cases.items()}
@@ -187,7 +186,7 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
                                             "design", "parameters")},
         "cases": rows, **extra}
     atomic_write_text(out_dir / "result.json",
-                      json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n")
+                      json.dumps(finite_json(summary), indent=2, allow_nan=False) + "\n")
 
     md = [f"# Integrated design: {name}", "",
           f"{problem.scenario.description}", "",

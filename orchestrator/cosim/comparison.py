@@ -17,9 +17,9 @@ from slewgear.assembly import closed_loop_from_components, component_signals
 from slewgear.components import COMPONENTS
 from slewgear.reference import simulate
 
-from .fmi import CoSimulationError
+from ..errors import CoSimulationError
 
-__all__ = ["ReferenceRun", "reference_for", "compare", "worst", "run_and_compare"]
+__all__ = ["ReferenceRun", "component_for", "reference_for", "compare", "worst", "run_and_compare"]
 
 
 @dataclass
@@ -47,7 +47,14 @@ class ReferenceRun:
     wall_time: float
 
 
-def _component(scenario, name):
+def component_for(scenario, name):
+    """The initialised component (the FMU's insides) of built-in instance ``name``.
+
+    Raises
+    ------
+    CoSimulationError
+        If the instance is not a built-in slewgear FMU.
+    """
     inst = scenario.instances[name]
     if inst.builtin is None:
         raise CoSimulationError(f"reference: instance {name!r} is not a built-in slewgear FMU "
@@ -72,9 +79,9 @@ def reference_for(scenario, rtol: float = 1e-9, atol: float = 1e-11) -> Referenc
         raise CoSimulationError(f"{scenario.source}: no 'reference' section: the monolithic "
                                 f"reference needs to know which instances are beam, drives, "
                                 f"controller")
-    beam = _component(scenario, roles["beam"])
-    drives = [_component(scenario, d) for d in roles["drives"]]
-    controller = _component(scenario, roles["controller"])
+    beam = component_for(scenario, roles["beam"])
+    drives = [component_for(scenario, d) for d in roles["drives"]]
+    controller = component_for(scenario, roles["controller"])
     loop, x0 = closed_loop_from_components(beam, drives, controller)
     span = scenario.stop - scenario.start
     res = simulate(loop, t_end=span, dt_out=scenario.coupling.step, x0=x0, rtol=rtol, atol=atol)

@@ -10,11 +10,9 @@ fmi2Error).
 
 from __future__ import annotations
 
-import hashlib
-from dataclasses import dataclass
 from pathlib import Path
 
-from fmpy import extract, read_model_description
+from fmpy import extract
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -26,83 +24,41 @@ from fmpy.fmi2 import (
     free,
 )
 
-__all__ = ["CoSimulationError", "FMIStatusError", "FmuUnit", "InstancePool", "Slave", "Variable",
-           "STATUS"]
+from ..errors import CoSimulationError, FMIStatusError, FmuDescriptionError
+from ..files import sha256_file
+from .description import VariableInfo, read_description
 
-STATUS = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal", 5: "pending"}
-
-
-class CoSimulationError(RuntimeError):
-    """A co-simulation that cannot go on; the message says where and why."""
-
-
-class FMIStatusError(CoSimulationError):
-    """An FMI function returned a status worse than fmi2Warning.
-
-    Attributes
-    ----------
-    instance : str
-        Instance name.
-    function : str
-        FMI function, e.g. ``fmi2DoStep``.
-    time : float or None
-        Simulation time of the call [s].
-    status : int
-        FMI status (2 discard, 3 error, 4 fatal).
-    detail : str
-        Error-level messages the instance logged in that call.
-    """
-
-    def __init__(self, instance, function, time, status, detail=""):
-        self.instance, self.function, self.time, self.status = instance, function, time, status
-        self.detail = detail
-        at = "" if time is None else f" at t = {time:.9g} s"
-        text = f"instance {instance!r}: {function} returned {STATUS.get(status, status)}{at}"
-        super().__init__(text + (f": {detail}" if detail else ""))
-
-
-@dataclass(frozen=True)
-class Variable:
-    """A model variable as the master needs it."""
-
-    name: str
-    vr: int
-    type: str
-    causality: str
-    variability: str
-    unit: str
-    description: str
+__all__ = ["FmuUnit", "InstancePool", "Slave"]
 
 
 class FmuUnit:
-    """An FMU file: model description, extracted once, variables by name.
+    """An FMU file: its description, extracted once, variables by name.
+
+    The description comes from :func:`~orchestrator.fmu.description.read_description`.
 
     Parameters
     ----------
     path : Path
         The ``.fmu`` file.
+
+    Raises
+    ------
+    CoSimulationError
+        If the file is not a usable FMI 2.0 co-simulation FMU.
     """
 
     _cache: dict[str, FmuUnit] = {}
 
     def __init__(self, path: Path):
         self.path = Path(path).resolve()
-        self.md = read_model_description(str(self.path))
-        if self.md.coSimulation is None:
-            raise CoSimulationError(f"{self.path}: not a co-simulation FMU")
+        try:
+            self.description = read_description(self.path)
+        except FmuDescriptionError as exc:
+            raise CoSimulationError(str(exc)) from None
         self.unzipdir = extract(str(self.path))
-        self.sha256 = hashlib.sha256(self.path.read_bytes()).hexdigest()
-        self.variables = {}
-        for v in self.md.modelVariables:
-            unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None) or ""
-            self.variables[v.name] = Variable(v.name, v.valueReference, v.type, v.causality,
-                                              v.variability, unit, v.description or "")
-        # outputs -> names of the inputs they depend on (None: not declared = all inputs)
-        self.dependencies = {}
-        for u in self.md.outputs:
-            deps = u.dependencies
-            self.dependencies[u.variable.name] = (None if deps is None
-                                                  else [d.name for d in deps])
+        self.sha256 = sha256_file(self.path)
+        self.variables = self.description.variables
+        self.dependencies = self.description.dependencies
 
     @classmethod
     def load(cls, path) -> FmuUnit:
@@ -115,19 +71,19 @@ class FmuUnit:
     @property
     def model_identifier(self) -> str:
         """The co-simulation model identifier."""
-        return self.md.coSimulation.modelIdentifier
+        return self.description.identifier
 
     @property
     def can_rollback(self) -> bool:
         """True when the FMU declares canGetAndSetFMUstate."""
-        return bool(self.md.coSimulation.canGetAndSetFMUstate)
+        return self.description.can_rollback
 
     @property
     def has_feedthrough(self) -> bool:
         """True when any output depends directly on an input (or dependencies are undeclared)."""
-        return any(d is None or len(d) > 0 for d in self.dependencies.values())
+        return self.description.has_feedthrough
 
-    def variable(self, name: str) -> Variable:
+    def variable(self, name: str) -> VariableInfo:
         """A variable by name; :class:`CoSimulationError` if there is none."""
         try:
             return self.variables[name]
@@ -160,7 +116,7 @@ class Slave:
         self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu = FMU2Slave(guid=unit.md.guid, unzipDirectory=unit.unzipdir,
+        self.fmu = FMU2Slave(guid=unit.description.guid, unzipDirectory=unit.unzipdir,
                              modelIdentifier=unit.model_identifier, instanceName=name)
         try:
             self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
@@ -196,7 +152,7 @@ class Slave:
         return [m for s, m in self.messages[mark:] if s >= 3]
 
     def get(self, variables) -> list:
-        """Values of ``variables`` (a list of :class:`Variable` of one type)."""
+        """Values of ``variables`` (a list of ``VariableInfo`` of one type)."""
         if not variables:
             return []
         vrs = [v.vr for v in variables]

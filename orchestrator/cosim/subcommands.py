@@ -14,19 +14,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .fmi import CoSimulationError
-from .results import atomic_write_text, write_csv, write_results
+from ..errors import CoSimulationError
+from ..files import atomic_write_text
+from .results import write_csv, write_results
 
 __all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
 
 
 def _load(path: str):
     """Load a scenario JSON file or an SSP package written by ``export-ssp``."""
-    from .scenario import ScenarioError, load_scenario, parse_scenario
+    from ..scenario import ScenarioError, load_scenario, parse_scenario
 
     try:
         if str(path).lower().endswith(".ssp"):
-            from .ssp import ssp_to_raw
+            from ..export.ssp import ssp_to_raw
 
             try:
                 raw, _ = ssp_to_raw(Path(path))
@@ -158,7 +159,7 @@ def reference_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from .reference_run import reference_for
+    from .comparison import reference_for
 
     for case, sc in _cases(scenario, args.case):
         try:
@@ -192,7 +193,7 @@ def compare_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from .reference_run import run_and_compare
+    from .comparison import run_and_compare
 
     status, report = 0, {}
     for case, sc in _cases(scenario, args.case):
@@ -234,8 +235,8 @@ def convergence_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from .reference_run import run_and_compare, worst
-    from .scenario import parse_scenario
+    from ..scenario import parse_scenario
+    from .comparison import run_and_compare, worst
 
     raw = json.loads(json.dumps(scenario.raw))
     raw.pop("cases", None)

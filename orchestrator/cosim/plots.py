@@ -70,7 +70,7 @@ def plot_results(out_dir: Path, runs: dict, scenario, title: str = "") -> list[P
 
 
 def _grid(path, runs, title):
-    plt = figures._pyplot()
+    plt = figures.headless_pyplot()
     names = list(next(iter(runs.values()))[1])[:12]
     cols = 3
     rows = max(1, -(-len(names) // cols))

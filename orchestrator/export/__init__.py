@@ -1,0 +1,1 @@
+"""Writers for other tools: SSP 1.0 packages (:mod:`.ssp`), gear drawings (:mod:`.gear`)."""
