@@ -27,12 +27,13 @@ def current_umask() -> int:
     return mask
 
 
-def stage_file(target: Path, write: Callable[[Path], object]) -> Path:
+def stage_file(target: Path, write: Callable[[Path], object], keep_suffix: bool = False) -> Path:
     """Write a file that is to replace ``target`` under a temporary name beside it.
 
-    ``write(path)`` writes the content; the temporary file (``.<name>.<random>.part<suffix>``,
-    the target's suffix kept for writers that look at it) gets the usual file mode. It is
-    removed again if ``write`` fails. The caller renames it into place (:func:`os.replace`).
+    ``write(path)`` writes the content; the temporary file (``.<name>.<random>.part``, or
+    ``...part<suffix>`` with ``keep_suffix`` for writers that choose the format by the
+    extension, such as matplotlib) gets the usual file mode. It is removed again if ``write``
+    fails. The caller renames it into place (:func:`os.replace`).
 
     Returns
     -------
@@ -40,8 +41,8 @@ def stage_file(target: Path, write: Callable[[Path], object]) -> Path:
         The written temporary file.
     """
     target = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".part{target.suffix}",
-                               dir=target.parent)
+    suffix = f".part{target.suffix}" if keep_suffix else ".part"
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
     os.close(fd)
     tmp = Path(tmp)
     try:

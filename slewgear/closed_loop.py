@@ -21,7 +21,7 @@ from . import paper
 from .articulated import ArticulatedBeams
 from .beam import SingleBeam, Structure
 from .drive import DriveOutput, drive_output, drive_torque
-from .gears import CircularGear, GearLaw, HyperbolicGear
+from .gears import GearLaw, gear_from_parameters
 from .params import TABLE1A_MOTOR, TABLE4A_MOTOR1, TABLE4A_MOTOR2, BeamParams
 from .regulator import regulator_command
 
@@ -161,7 +161,7 @@ class ClosedLoop:
 
 
 def _gear(params) -> GearLaw:
-    return CircularGear() if params is None else HyperbolicGear(*params)
+    return gear_from_parameters(0) if params is None else gear_from_parameters(1, *params)
 
 
 def seed_loop(structure: str = "single", case: str = "circular", drive: str = "ideal",

@@ -35,9 +35,8 @@ from .gears import (
     DEFAULT_CENTRE_DISTANCE,
     DEFAULT_MIN_RATIO,
     SLEW_RANGE,
-    CircularGear,
-    HyperbolicGear,
     convexity,
+    gear_from_parameters,
 )
 from .integrators import rk4, substeps
 from .params import TABLE1A_MOTOR, BeamParams, MotorParams, ParameterError
@@ -288,13 +287,8 @@ class MotorGearComponent(Component):
         np_ = v["Np"]
         self.motor = MotorParams(Kt=v["Kt"], Kb=v["Kb"], Ra=v["Ra"], Im=v["Im"], Cv=v["Cv"],
                                  Np=None if np_ == 0 else np_)
-        law = v["gear_law"]
-        if law == 0:
-            self.gear = CircularGear(v["C"], v["theta_max"], v["min_ratio"])
-        elif law == 1:
-            self.gear = HyperbolicGear(v["c1"], v["c2"], v["C"], v["theta_max"], v["min_ratio"])
-        else:
-            raise ParameterError("gear_law", "0 (circular) or 1 (hyperbolic)", law)
+        self.gear = gear_from_parameters(v["gear_law"], v["c1"], v["c2"], v["C"],
+                                         v["theta_max"], v["min_ratio"])
         rep = convexity(self.gear)
         if rep.convex:
             return []

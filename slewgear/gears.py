@@ -39,6 +39,9 @@ __all__ = [
     "convexity",
     "pitch_radii",
     "pitch_curves",
+    "wrap_length",
+    "gear_from_parameters",
+    "GEAR_LAWS",
     "SLEW_RANGE",
     "DEFAULT_CENTRE_DISTANCE",
     "DEFAULT_MIN_RATIO",
@@ -312,6 +315,44 @@ class HyperbolicGear(GearLaw):
 
     def __repr__(self):
         return f"HyperbolicGear(c1={self.c1!r}, c2={self.c2!r}, C={self.centre_distance!r})"
+
+
+GEAR_LAWS = {0: "circular", 1: "hyperbolic"}
+"""The MotorGear FMU's ``gear_law`` parameter: 0 circular 1:1, 1 hyperbolic ``c2/(c1 + theta2)``."""
+
+
+def gear_from_parameters(gear_law: int, c1: float = 0.0, c2: float = 1.0,
+                         C: float = DEFAULT_CENTRE_DISTANCE, theta_max: float = SLEW_RANGE,
+                         min_ratio: float = DEFAULT_MIN_RATIO) -> GearLaw:
+    """The gear law named by MotorGear's parameters (``gear_law``, ``c1``, ``c2``, ...).
+
+    The one place that turns those parameters into a law: the FMU's component, the monolithic
+    reference and ``orchestrate gear`` all build their gears here.
+
+    Parameters
+    ----------
+    gear_law : {0, 1}
+        :data:`GEAR_LAWS`.
+    c1, c2 : float
+        Hyperbolic offset and scale [rad] (ignored by the circular law).
+    C, theta_max, min_ratio : float
+        Centre distance [m], end of the slew range [rad], smallest admissible ratio.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown ``gear_law`` or an impossible law (naming the parameter).
+
+    Examples
+    --------
+    >>> bool(gear_from_parameters(1, 0.14, 1.81692).ratio(0.0) > 10)
+    True
+    """
+    if gear_law == 0:
+        return CircularGear(C, theta_max, min_ratio)
+    if gear_law == 1:
+        return HyperbolicGear(c1, c2, C, theta_max, min_ratio)
+    raise ParameterError("gear_law", "0 (circular) or 1 (hyperbolic)", gear_law)
 
 
 class TabulatedGear(GearLaw):
@@ -630,3 +671,46 @@ def pitch_curves(law: GearLaw, samples: int = 721) -> dict[str, np.ndarray]:
         "x2": r2 * np.cos(th2),
         "y2": r2 * np.sin(th2),
     }
+
+
+def wrap_length(x, y) -> float:
+    """Arc length of a smooth curve through the points ``(x, y)`` [same unit as x, y].
+
+    Each chord is replaced by the arc of a circle through its two ends whose curvature is the
+    mean of the Menger curvatures (circle through three consecutive points) at those ends:
+    exact for a circle, error O(h**4) for a smooth curve, against O(h**2) for the polygon.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (n,)
+        Consecutive points of the curve.
+
+    Returns
+    -------
+    float
+        Length of the curve from the first point to the last.
+
+    Examples
+    --------
+    >>> t = np.linspace(0.0, 1.0, 11)
+    >>> round(wrap_length(2 * np.cos(t), 2 * np.sin(t)), 12)
+    2.0
+    """
+    p = np.column_stack([np.asarray(x, dtype=float), np.asarray(y, dtype=float)])
+    if len(p) < 2:
+        return 0.0
+    chord = np.hypot(*np.diff(p, axis=0).T)
+    kappa = np.zeros(len(p))
+    if len(p) >= 3:
+        a, b, c = p[:-2], p[1:-1], p[2:]
+        u, v = b - a, c - a
+        cross = np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+        denom = chord[:-1] * chord[1:] * np.hypot(*(c - a).T)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inner = np.where(denom > 0, 2.0 * cross / denom, 0.0)
+        kappa[1:-1] = inner
+        kappa[0], kappa[-1] = inner[0], inner[-1]
+    half = np.clip(0.25 * (kappa[:-1] + kappa[1:]) * chord, 0.0, 1.0)  # (kappa c / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(half > 0, np.arcsin(half) / half, 1.0)
+    return float(np.sum(chord * factor))

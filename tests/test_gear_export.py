@@ -11,7 +11,8 @@ import ezdxf
 import numpy as np
 import pytest
 
-from orchestrator.export.gear import CSV_COLUMNS, FILES, main, wrap_length
+from orchestrator.export.gear import CSV_COLUMNS, FILES, main
+from slewgear.gears import wrap_length
 
 C1, C2 = 0.153083, 1.81478  # the seed's Table 3 gear (single beam, optimal)
 SVG = "{http://www.w3.org/2000/svg}"

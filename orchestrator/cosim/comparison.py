@@ -18,6 +18,7 @@ from slewgear.components import COMPONENTS
 from slewgear.reference import simulate
 
 from ..errors import CoSimulationError
+from .master import Master
 
 __all__ = ["ReferenceRun", "component_for", "reference_for", "compare", "worst", "run_and_compare"]
 
@@ -142,8 +143,6 @@ def run_and_compare(scenario):
     CoSimulationError
         If the master cannot be set up or the scenario has no reference roles.
     """
-    from .master import Master
-
     result = Master(scenario).run()
     ref = reference_for(scenario)
     return result, ref, compare(result.t, result.data, ref.t, ref.data)

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+import slewgear
+
 from ..files import atomic_write_text, json_default
 
 __all__ = ["write_csv", "write_results", "read_csv", "versions"]
@@ -49,7 +51,6 @@ def versions() -> dict:
     import fmpy
     import scipy
 
-    import slewgear
 
     out = {"python": sys.version.split()[0], "platform": platform.platform(),
            "numpy": np.__version__, "scipy": scipy.__version__, "fmpy": fmpy.__version__,

@@ -25,7 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from slewgear.assembly import closed_loop_from_components
 from slewgear.components import Component
+from slewgear.reference import simulate
+
+from .comparison import component_for
+from .master import Master
 
 __all__ = ["StepLimit", "explicit_step_limit", "stable_export_step", "spectral_radius"]
 
@@ -57,8 +62,6 @@ class _SampledLoop:
     """The one-step map of a scenario's sampled co-simulation, on the components."""
 
     def __init__(self, scenario):
-        from .comparison import component_for
-        from .master import Master
 
         graph = Master(scenario)  # reads the model descriptions; instantiates nothing
         self.names = graph.names
@@ -164,8 +167,6 @@ def _points(loop, scenario, n_points):
     points = [(loop.t0, loop.pack())]
     if not scenario.reference or n_points <= 1:
         return points
-    from slewgear.assembly import closed_loop_from_components
-    from slewgear.reference import simulate
 
     roles = scenario.reference
     index = {n: i for i, n in enumerate(loop.names)}

@@ -15,7 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CoSimulationError
+from ..export.ssp import ssp_to_raw
 from ..files import atomic_write_text
+from ..scenario import ScenarioError, load_scenario, parse_scenario
+from .comparison import reference_for, run_and_compare, worst
+from .master import Master
+from .plots import plot_results
 from .results import write_csv, write_results
 
 __all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
@@ -23,11 +28,8 @@ __all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
 
 def _load(path: str):
     """Load a scenario JSON file or an SSP package written by ``export-ssp``."""
-    from ..scenario import ScenarioError, load_scenario, parse_scenario
-
     try:
         if str(path).lower().endswith(".ssp"):
-            from ..export.ssp import ssp_to_raw
 
             try:
                 raw, _ = ssp_to_raw(Path(path))
@@ -110,7 +112,6 @@ def run_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from .master import Master
 
     runs, status = {}, 0
     for case, sc in _cases(scenario, args.case):
@@ -140,7 +141,6 @@ def run_main(argv=None) -> int:
                 return 130
             status = 1
     if not args.no_plot and runs:
-        from .plots import plot_results
 
         for path in plot_results(out, runs, scenario):
             print(f"plot {path}")
@@ -159,7 +159,6 @@ def reference_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from .comparison import reference_for
 
     for case, sc in _cases(scenario, args.case):
         try:
@@ -193,7 +192,6 @@ def compare_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from .comparison import run_and_compare
 
     status, report = 0, {}
     for case, sc in _cases(scenario, args.case):
@@ -235,8 +233,6 @@ def convergence_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    from ..scenario import parse_scenario
-    from .comparison import run_and_compare, worst
 
     raw = json.loads(json.dumps(scenario.raw))
     raw.pop("cases", None)

@@ -16,6 +16,14 @@ import signal
 import sys
 from pathlib import Path
 
+from ..errors import EvaluationError, LogError
+from ..files import atomic_write_text
+from ..scenario import ScenarioError, load_scenario
+from . import optimizer
+from .evaluation_log import EvaluationLog
+from .problem import design_problem, resolved_raw
+from .report import optimized_scenario, simulate_case, write_report
+
 __all__ = ["optimize_main"]
 
 _EPILOG = """\
@@ -93,7 +101,6 @@ def _fingerprint_mismatch(out: Path, problem) -> str | None:
 
 
 def _write_fingerprint(out: Path, problem) -> None:
-    from ..files import atomic_write_text
 
     atomic_write_text(out / "problem.json", json.dumps(_fingerprint(problem), indent=2) + "\n")
 
@@ -138,8 +145,6 @@ def _failed_case(exc) -> dict:
 
 
 def _simulate_cases(client, problem, result, progress: bool) -> dict:
-    from .problem import resolved_raw
-    from .report import simulate_case
 
     sc = problem.scenario
     scenario_raw, fmu_files = resolved_raw(sc)
@@ -181,13 +186,6 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
 
 def optimize_main(argv=None) -> int:
     """Run ``orchestrate optimize``; see ``--help``."""
-    from ..errors import EvaluationError, LogError
-    from ..scenario import ScenarioError, load_scenario
-    from .evaluation_log import EvaluationLog
-    from .optimizer import Evaluator, optimize, start_client
-    from .problem import design_problem
-    from .report import optimized_scenario, write_report
-
     args = _parser().parse_args(argv)
     try:
         problem = design_problem(load_scenario(args.scenario))
@@ -226,7 +224,7 @@ def optimize_main(argv=None) -> int:
     try:
         if args.workers != 0:  # connect first: a failure leaves nothing behind in DIR
             try:
-                client = start_client(args.scheduler, args.workers)
+                client = optimizer.start_client(args.scheduler, args.workers)
             except OSError as exc:
                 where = (f"--scheduler {args.scheduler}: cannot connect" if args.scheduler
                          else "cannot start a local Dask cluster")
@@ -244,12 +242,12 @@ def optimize_main(argv=None) -> int:
 
             bar = tqdm(total=problem.max_evaluations, desc="evaluations", unit="eval",
                        mininterval=0.5)
-        evaluator = Evaluator(problem, client, log, bar, problem.max_evaluations,
+        evaluator = optimizer.Evaluator(problem, client, log, bar, problem.max_evaluations,
                               should_stop=stop)
         if log.records:
             print(f"resuming: {len(log.records)} evaluation(s) in {log.path}", file=sys.stderr)
         try:
-            result = optimize(problem, evaluator)
+            result = optimizer.optimize(problem, evaluator)
         except EvaluationError as exc:
             print(f"orchestrate optimize: {exc}", file=sys.stderr)
             return 1

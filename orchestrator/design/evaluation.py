@@ -34,7 +34,24 @@ import time
 
 import numpy as np
 
-from ..errors import EvaluationError
+from slewgear.assembly import closed_loop_from_components
+from slewgear.objectives import (
+    closed_loop_spectral_abscissa,
+    convexity_margin,
+    modal_ise,
+    peak_abs,
+    ratio_margin,
+    settling_time,
+    weighted_squared_error,
+)
+from slewgear.params import ParameterError
+
+from ..cosim.comparison import component_for
+from ..cosim.master import Master
+from ..errors import CoSimulationError, EvaluationError
+from ..fmu.slave import FmuUnit, InstancePool
+from ..scenario import ScenarioError, parse_scenario
+from .problem import constraint_names
 
 __all__ = ["BLOW_UP", "make_task", "task_key", "evaluate",
            "objective_terms", "constraint_values"]
@@ -78,7 +95,6 @@ def make_task(problem, parameters: dict, fmu_hashes: dict) -> dict:
 
 
 def _scenario(task):
-    from ..scenario import parse_scenario
 
     skey = hashlib.sha256(_canonical(task["raw"]).encode()).hexdigest()
     cache = _WORKER["scenarios"]
@@ -90,15 +106,12 @@ def _scenario(task):
 
 def worker_pool():
     """The :class:`~orchestrator.fmu.slave.InstancePool` of this process (one per Dask worker)."""
-    from ..fmu.slave import InstancePool
-
     if _WORKER["pool"] is None:
         _WORKER["pool"] = InstancePool()
     return _WORKER["pool"]
 
 
 def _check_fmus(scenario, hashes: dict) -> None:
-    from ..fmu.slave import FmuUnit
 
     for name, inst in scenario.instances.items():
         sha = FmuUnit.load(inst.fmu).sha256
@@ -111,14 +124,6 @@ def _check_fmus(scenario, hashes: dict) -> None:
 
 def _static_constraints(scenario, constraints) -> dict[str, float]:
     """Constraints that are properties of the parameters (no simulation needed)."""
-    from slewgear.objectives import (
-        closed_loop_spectral_abscissa,
-        convexity_margin,
-        ratio_margin,
-    )
-
-    from ..cosim.comparison import component_for
-
     built = {}
 
     def component(name):  # each instance's component is built (and validated) once
@@ -136,7 +141,6 @@ def _static_constraints(scenario, constraints) -> dict[str, float]:
             out[c["name"]] = convexity_margin(component(c["drive"]).gear) - c["margin"]
         elif kind == "stable":
             if loop is None:
-                from slewgear.assembly import closed_loop_from_components
 
                 roles = scenario.reference
                 loop, _ = closed_loop_from_components(
@@ -166,8 +170,6 @@ def objective_terms(t, data: dict, terms) -> dict[str, float]:
     terms : sequence of dict
         Objective terms of a :class:`~orchestrator.design_problem.DesignProblem`.
     """
-    from slewgear.objectives import modal_ise, peak_abs, settling_time, weighted_squared_error
-
     out = {}
     for term in terms:
         kind = term["type"]
@@ -229,13 +231,6 @@ def evaluate(task: dict) -> dict:
     EvaluationError
         Only for environment faults (see the module docstring).
     """
-    from slewgear.params import ParameterError
-
-    from ..cosim.master import Master
-    from ..errors import CoSimulationError
-    from ..scenario import ScenarioError
-    from .problem import constraint_names
-
     start = time.perf_counter()
     rec = {"key": task["key"], "status": "ok", "message": "", "objective": None, "terms": {},
            "constraints": {}, "feasible": False,

@@ -27,7 +27,6 @@ evolution sees ``inf``.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time as _time
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import EvaluationError
+from ..files import sha256_file
 from .evaluation import evaluate, make_task
 
 __all__ = ["FAILED_VALUE", "BudgetExhausted", "Evaluator", "OptimizeResult", "optimize",
@@ -79,8 +79,7 @@ def start_client(scheduler: str | None = None, workers: int | None = None):
 
 def fmu_hashes(scenario) -> dict[str, str]:
     """sha256 of every instance's FMU file."""
-    return {n: hashlib.sha256(i.fmu.read_bytes()).hexdigest()
-            for n, i in scenario.instances.items()}
+    return {n: sha256_file(i.fmu) for n, i in scenario.instances.items()}
 
 
 def _value(rec) -> float:

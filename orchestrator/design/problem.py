@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from slewgear.regulator import design_gain
+
+from ..cosim.comparison import component_for
 from ..errors import FmuDescriptionError, Problem, ScenarioError
 from ..fmu.description import read_description
 from ..scenario import Scenario, parse_scenario
@@ -159,7 +162,6 @@ class DesignProblem:
         """
         params = {k: v for k, v in design.items() if not k.startswith(LQR_INSTANCE + ".")}
         if self.regulator is not None:
-            from slewgear.regulator import design_gain
 
             Q = np.array(self.regulator["Q"], dtype=float)
             R = np.array(self.regulator["R"], dtype=float)
@@ -176,7 +178,6 @@ class DesignProblem:
         return params
 
     def _structure(self, params):
-        from ..cosim.comparison import component_for
 
         beam = self.scenario.reference["beam"]
         own = {k: v for k, v in params.items() if k.startswith(beam + ".")}

@@ -20,7 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from slewgear.figures import headless_pyplot
+
+from ..cosim.master import Master
+from ..cosim.plots import plot_results
 from ..files import atomic_write_bytes, atomic_write_text, finite_json
+from ..scenario import parse_scenario
+from .evaluation import objective_terms, worker_pool
+from .problem import resolved_raw
 
 __all__ = ["optimized_scenario", "simulate_case", "case_table", "write_report"]
 
@@ -29,9 +36,6 @@ _DECIMATE_TO = 2000  # points kept per signal for the case plots and tables
 
 def optimized_scenario(problem, parameters: dict, out_dir: Path) -> dict:
     """The raw scenario of the optimised design (loads with :func:`load_scenario`)."""
-    from ..scenario import parse_scenario
-    from .problem import resolved_raw
-
     raw, fmu_files = resolved_raw(problem.scenario.with_parameters(parameters))
     raw.pop("cases", None)
     raw["name"] = f"{problem.scenario.name}_optimized"
@@ -54,10 +58,6 @@ def simulate_case(raw: dict, source: str, overrides: dict) -> dict:
         about 2000 points), ``peaks`` (max |signal| over the full-rate run), ``final`` (last
         value), ``terms`` (the objective terms on this trajectory).
     """
-    from ..cosim.master import Master
-    from ..scenario import parse_scenario
-    from .evaluation import objective_terms, worker_pool
-
     sc = parse_scenario(raw["scenario"], source, resolve_fmu=raw["fmu_files"].__getitem__)
     sc = sc.with_parameters(overrides)
     res = Master(sc, pool=worker_pool()).run()
@@ -117,7 +117,6 @@ def _md_table(rows: list[dict]) -> str:
 
 
 def _plot_history(path: Path, history: list[dict], title: str) -> None:
-    from slewgear.figures import headless_pyplot
 
     plt = headless_pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -166,7 +165,6 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
     rows = case_table(cases, signals)
     if rows:
         atomic_write_text(out_dir / "cases.csv", _csv(rows))
-        from ..cosim.plots import plot_results
 
         runs = {c: (np.asarray(r["t"]), {k: np.asarray(v) for k, v in r["data"].items()})
                 for c, r in cases.items()}

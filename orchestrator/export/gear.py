@@ -32,7 +32,6 @@ import math
 import os
 import re
 import sys
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,22 +39,26 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
+from slewgear.components import MotorGearComponent
+from slewgear.figures import plot_gear
 from slewgear.gears import (
     DEFAULT_CENTRE_DISTANCE,
     DEFAULT_MIN_RATIO,
+    GEAR_LAWS,
     SLEW_RANGE,
-    CircularGear,
     ConvexityReport,
     CurveConvexity,
     GearLaw,
-    HyperbolicGear,
     TabulatedGear,
     convexity,
+    gear_from_parameters,
     pitch_curves,
+    wrap_length,
 )
 from slewgear.params import ParameterError
 
 from ..errors import GearInputError, NonConvexGearError
+from ..files import stage_file
 
 __all__ = [
     "CSV_COLUMNS",
@@ -71,7 +74,6 @@ __all__ = [
     "law_from_scenario",
     "read_points",
     "law_from_points",
-    "wrap_length",
     "gear_report",
     "convexity_warnings",
     "report_markdown",
@@ -173,8 +175,6 @@ def motor_gear_defaults() -> dict:
     dict
         ``gear_law``, ``c1``, ``c2``, ``C``, ``min_ratio``, ``theta_max``.
     """
-    from slewgear.components import MotorGearComponent
-
     starts = {p.name: p.start for p in MotorGearComponent.ports}
     return {k: starts[k] for k in ("gear_law", "c1", "c2", "C", "min_ratio", "theta_max")}
 
@@ -213,17 +213,17 @@ def build_law(gear_law: int = 1, c1: float = 0.153083, c2: float = 1.81478,
     ParameterError
         Naming the parameter when the law is impossible.
     """
-    if isinstance(gear_law, bool) or gear_law not in (0, 1):
+    if isinstance(gear_law, bool) or gear_law not in GEAR_LAWS:
         raise ParameterError("gear_law", "0 (circular) or 1 (hyperbolic)", gear_law)
     C = _number("C", C)
     min_ratio = _number("min_ratio", min_ratio)
     theta_max = _number("theta_max", theta_max)
     common = {"C": C, "min_ratio": min_ratio, "theta_max": theta_max}
     if int(gear_law) == 0:
-        return LawSpec(CircularGear(C, theta_max, min_ratio), "circular",
-                       {"gear_law": 0, **common})
+        return LawSpec(gear_from_parameters(0, C=C, theta_max=theta_max, min_ratio=min_ratio),
+                       "circular", {"gear_law": 0, **common})
     c1, c2 = _number("c1", c1), _number("c2", c2)
-    return LawSpec(HyperbolicGear(c1, c2, C, theta_max, min_ratio), "hyperbolic",
+    return LawSpec(gear_from_parameters(1, c1, c2, C, theta_max, min_ratio), "hyperbolic",
                    {"gear_law": 1, "c1": c1, "c2": c2, **common})
 
 
@@ -373,49 +373,6 @@ def law_from_points(path, centre_distance: float = DEFAULT_CENTRE_DISTANCE,
 
 # ---------------------------------------------------------------------------------------------
 # Measurements
-
-
-def wrap_length(x, y) -> float:
-    """Arc length of a smooth curve through the points ``(x, y)`` [same unit as x, y].
-
-    Each chord is replaced by the arc of a circle through its two ends whose curvature is the
-    mean of the Menger curvatures (circle through three consecutive points) at those ends:
-    exact for a circle, error O(h**4) for a smooth curve, against O(h**2) for the polygon.
-
-    Parameters
-    ----------
-    x, y : array_like, shape (n,)
-        Consecutive points of the curve.
-
-    Returns
-    -------
-    float
-        Length of the curve from the first point to the last.
-
-    Examples
-    --------
-    >>> t = np.linspace(0.0, 1.0, 11)
-    >>> round(wrap_length(2 * np.cos(t), 2 * np.sin(t)), 12)
-    2.0
-    """
-    p = np.column_stack([np.asarray(x, dtype=float), np.asarray(y, dtype=float)])
-    if len(p) < 2:
-        return 0.0
-    chord = np.hypot(*np.diff(p, axis=0).T)
-    kappa = np.zeros(len(p))
-    if len(p) >= 3:
-        a, b, c = p[:-2], p[1:-1], p[2:]
-        u, v = b - a, c - a
-        cross = np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
-        denom = chord[:-1] * chord[1:] * np.hypot(*(c - a).T)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inner = np.where(denom > 0, 2.0 * cross / denom, 0.0)
-        kappa[1:-1] = inner
-        kappa[0], kappa[-1] = inner[0], inner[-1]
-    half = np.clip(0.25 * (kappa[:-1] + kappa[1:]) * chord, 0.0, 1.0)  # (kappa c / 2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.where(half > 0, np.arcsin(half) / half, 1.0)
-    return float(np.sum(chord * factor))
 
 
 def _theta2_at_theta1(law: GearLaw, theta1, grid: int = CONVEXITY_SAMPLES):
@@ -732,26 +689,6 @@ def report_markdown(report: dict) -> str:
 # Writing
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _stage(out: Path, name: str, write: Callable[[Path], object]) -> Path:
-    suffix = Path(name).suffix
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{suffix}", dir=out)
-    os.close(fd)
-    tmp = Path(tmp)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual mode
-        write(tmp)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return tmp
-
-
 def export_gear(spec: LawSpec, out=DEFAULT_OUT, samples: int = DEFAULT_SAMPLES,
                 strict: bool = False) -> GearExport:
     """Write the pitch curves, outlines, figure and report of a gear into ``out``.
@@ -807,7 +744,6 @@ def export_gear(spec: LawSpec, out=DEFAULT_OUT, samples: int = DEFAULT_SAMPLES,
             return lambda p: p.write_text(texts[name], encoding="utf-8", newline="\n")
         if name in docs:
             return lambda p: docs[name].saveas(p)
-        from slewgear.figures import plot_gear
 
         verdict = "convex" if report["convex"] else "NOT convex"
         return lambda p: plot_gear(law, p, f"{law!r}: {verdict}")
@@ -818,7 +754,7 @@ def export_gear(spec: LawSpec, out=DEFAULT_OUT, samples: int = DEFAULT_SAMPLES,
     staged: dict[str, Path] = {}
     try:
         for name in FILES:
-            staged[name] = _stage(out, name, writer(name))
+            staged[name] = stage_file(out / name, writer(name), keep_suffix=True)
         paths = {}
         for name in FILES:
             os.replace(staged.pop(name), out / name)

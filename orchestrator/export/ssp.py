@@ -31,8 +31,11 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path, PurePosixPath
 
+from ..cosim.stability import explicit_step_limit, stable_export_step
+from ..errors import CoSimulationError
 from ..files import atomic_write_bytes
 from ..fmu.description import read_description
+from ..scenario import ScenarioError, load_scenario
 
 __all__ = ["export_ssp", "ssp_to_raw", "main", "NS", "SCENARIO_MEMBER", "ExportedStep"]
 
@@ -70,9 +73,6 @@ class ExportedStep:
 
 def exported_step(scenario, margin: float = 2.0) -> ExportedStep:
     """The fixed step to advertise for explicit masters (see the module notes)."""
-    from ..cosim.stability import explicit_step_limit, stable_export_step
-    from ..errors import CoSimulationError
-
     own = float(scenario.coupling.step)
     try:
         limit = explicit_step_limit(scenario)
@@ -320,7 +320,6 @@ def main(argv=None) -> int:
                    help="safety factor between the explicit stability limit and the "
                         "advertised step (default 2)")
     args = p.parse_args(argv)
-    from ..scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

@@ -42,6 +42,7 @@ import slewgear
 from slewgear.components import COMPONENTS
 
 from ..errors import BuildError, NativeLoaderWarning
+from ..files import atomic_write_bytes, lock_file
 from .native import LOADER_SOURCE, compile_loader, inner_binary_name, platform_dir
 
 __all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "ensure_built",
@@ -142,17 +143,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
                              f"from {proc.stdout.strip() or 'an unknown copy'}):\n"
                              f"{proc.stderr}")
         data = _finish(built.read_bytes(), COMPONENTS[spec.model], spec.model)
-    fd, partial = tempfile.mkstemp(dir=out_dir, prefix=f".{spec.filename}.", suffix=".part")
-    try:  # a name of its own: concurrent builders never write into one file
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(partial, 0o666 & ~umask)  # mkstemp makes it private; an FMU is not
-        os.replace(partial, target)
-    except BaseException:
-        Path(partial).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(target, data)  # a temporary name of its own: builders never collide
     return target
 
 
@@ -225,8 +216,6 @@ def ensure_built(model: str, out_dir: Path | None = None) -> Path:
 @contextlib.contextmanager
 def _build_lock(out_dir: Path):
     """Exclusive lock on ``out_dir/.build.lock`` while building (POSIX; none elsewhere)."""
-    from ..files import lock_file
-
     with open(out_dir / ".build.lock", "a") as fh:
         lock_file(fh)  # released when the file closes
         yield

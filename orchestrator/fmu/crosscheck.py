@@ -37,6 +37,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import slewgear
+
 from ..errors import BuildError, FmuDescriptionError
 from ..files import atomic_write_bytes, atomic_write_text
 from .build import FMUS, REPO, default_build_dir, ensure_built
@@ -180,7 +182,6 @@ def _opt_text(exp: Experiment) -> str:
 def _readme_text(model: str, exp: Experiment, outputs: list[str]) -> str:
     import fmpy
 
-    import slewgear
 
     return (
         f"# {model}\n\n"

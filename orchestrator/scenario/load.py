@@ -28,6 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..errors import Problem, ScenarioError
+from ..fmu import build
 from .checks import ScenarioChecker, absolute_path
 from .document import JsonObject, load_schema, schema_problems, syntax_message, walk_tree
 from .messages import format_path
@@ -122,9 +123,7 @@ def _parse(data, source: Path, resolve_fmu) -> Scenario:
     raw_problems.sort(key=position)
     use_fmus = not raw_problems
     if resolve_fmu is None:
-        from ..fmu.build import ensure_built
-
-        resolve_fmu = ensure_built
+        resolve_fmu = build.ensure_built  # looked up now: tests and tools may replace it
     checker = ScenarioChecker(data, source, resolve_fmu, [p for p, _ in raw_problems], use_fmus)
     problems = raw_problems + checker.run()
     if problems:

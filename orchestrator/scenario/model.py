@@ -7,6 +7,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from slewgear.components import COMPONENTS
+
 from ..errors import FmuDescriptionError, Problem, ScenarioError
 from ..fmu.description import read_description
 from .messages import format_key, found_text
@@ -225,6 +227,4 @@ class Scenario:
 
 def builtin_models() -> tuple[str, ...]:
     """Names of the built-in models (the keys of :data:`slewgear.components.COMPONENTS`)."""
-    from slewgear.components import COMPONENTS
-
     return tuple(COMPONENTS)
