@@ -223,19 +223,17 @@ class Component:
         pass
 
     # -- helpers -----------------------------------------------------------------------------
-    def _v(self, name):
-        return self.values[name]
-
     def _positive(self, *names):
         for n in names:
-            if not (np.isfinite(self._v(n)) and self._v(n) > 0):
-                raise ParameterError(n, "a finite value > 0", self._v(n))
+            value = self.values[n]
+            if not (np.isfinite(value) and value > 0):
+                raise ParameterError(n, "a finite value > 0", value)
 
 
 # ---------------------------------------------------------------------------------------------
 # Motor + step-down box + noncircular gear
 
-_M = TABLE1A_MOTOR
+_TABLE1A = TABLE1A_MOTOR  # the MotorGear defaults
 
 
 class MotorGearComponent(Component):
@@ -246,11 +244,11 @@ class MotorGearComponent(Component):
                    "Outputs the drive torque b*E - c*theta_dot and the reflected rotor inertia; "
                    "the structure adds the inertia to its joint.")
     ports = (
-        _par("Kt", "N.m/A", "motor torque constant K_t", _M.Kt, lo=0.0),
-        _par("Kb", "V.s/rad", "back-emf constant K_b (0 for the ideal drive)", _M.Kb, lo=0.0),
-        _par("Ra", "Ohm", "armature resistance R_a", _M.Ra, lo=0.0),
-        _par("Im", "kg.m2", "rotor inertia I_m (0 for the ideal drive)", _M.Im, lo=0.0),
-        _par("Cv", "N.m.s/rad", "viscous drag at the motor shaft C_v", _M.Cv, lo=0.0),
+        _par("Kt", "N.m/A", "motor torque constant K_t", _TABLE1A.Kt, lo=0.0),
+        _par("Kb", "V.s/rad", "back-emf constant K_b (0 for the ideal drive)", _TABLE1A.Kb, lo=0.0),
+        _par("Ra", "Ohm", "armature resistance R_a", _TABLE1A.Ra, lo=0.0),
+        _par("Im", "kg.m2", "rotor inertia I_m (0 for the ideal drive)", _TABLE1A.Im, lo=0.0),
+        _par("Cv", "N.m.s/rad", "viscous drag at the motor shaft C_v", _TABLE1A.Cv, lo=0.0),
         _par("Np", "1", "step-down box output/input speed ratio N_p; 0 means Kt/Ra (pinned)", 0.0,
              lo=0.0),
         _par("gear_law", "1", "gear-ratio law: 0 circular 1:1, 1 hyperbolic c2/(c1 + theta2)", 0,
@@ -306,7 +304,7 @@ class MotorGearComponent(Component):
 # ---------------------------------------------------------------------------------------------
 # Beams
 
-_B = BeamParams()
+_DEFAULT_BEAM = BeamParams()  # the beam defaults (Table 1)
 _MAX_STEP_DOC = "largest internal RK4 substep"
 
 
@@ -318,11 +316,12 @@ def _beam_params(v, n_modes, stations):
 
 def _beam_property_ports():
     return (
-        _par("L", "m", "beam length", _B.length, lo=0.0),
-        _par("EI", "N.m2", "flexural rigidity", _B.EI, lo=0.0),
-        _par("rho", "kg/m", "mass per unit length", _B.rho, lo=0.0),
-        _par("h", "m", "half thickness (strain gauges)", _B.half_thickness, lo=0.0),
-        _par("hub_inertia", "kg.m2", "rigid hub inertia at each joint", _B.hub_inertia, lo=0.0),
+        _par("L", "m", "beam length", _DEFAULT_BEAM.length, lo=0.0),
+        _par("EI", "N.m2", "flexural rigidity", _DEFAULT_BEAM.EI, lo=0.0),
+        _par("rho", "kg/m", "mass per unit length", _DEFAULT_BEAM.rho, lo=0.0),
+        _par("h", "m", "half thickness (strain gauges)", _DEFAULT_BEAM.half_thickness, lo=0.0),
+        _par("hub_inertia", "kg.m2", "rigid hub inertia at each joint",
+             _DEFAULT_BEAM.hub_inertia, lo=0.0),
         _par("max_step", "s", _MAX_STEP_DOC, 1e-3, lo=0.0),
     )
 
@@ -341,8 +340,9 @@ class _BeamBase(Component):
 
     def _check_common(self):
         self._positive("L", "EI", "rho", "h", "max_step")
-        if not (np.isfinite(self._v("hub_inertia")) and self._v("hub_inertia") >= 0):
-            raise ParameterError("hub_inertia", "a finite value >= 0", self._v("hub_inertia"))
+        hub = self.values["hub_inertia"]
+        if not (np.isfinite(hub) and hub >= 0):
+            raise ParameterError("hub_inertia", "a finite value >= 0", hub)
 
 
 class FlexBeamComponent(_BeamBase):
@@ -357,7 +357,7 @@ class FlexBeamComponent(_BeamBase):
         _par("n_modes", "1", "number of assumed modes used (1 to 3; unused outputs stay 0)", 3,
              integer=True, lo=1, hi=3),
         *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station as a fraction of L", s,
-               lo=0.0, hi=1.0) for g, s in enumerate(_B.gauge_stations, start=1)],
+               lo=0.0, hi=1.0) for g, s in enumerate(_DEFAULT_BEAM.gauge_stations, start=1)],
         _par("theta_start", "rad", "initial root angle", 0.0),
         _par("theta_dot_start", "rad/s", "initial root rate", 0.0),
         *[_par(f"q_start[{k}]", "m", f"initial modal coordinate {k}", 0.0) for k in range(1, 4)],
@@ -416,7 +416,7 @@ class ArticulatedBeamComponent(_BeamBase):
     ports = (
         *_beam_property_ports(),
         *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station on each beam, fraction of L",
-               s, lo=0.0, hi=1.0) for g, s in enumerate(_B.gauge_stations, start=1)],
+               s, lo=0.0, hi=1.0) for g, s in enumerate(_DEFAULT_BEAM.gauge_stations, start=1)],
         *[_par(f"theta_start[{j}]", "rad", f"initial angle of joint {j}", 0.0) for j in (1, 2)],
         *[_par(f"theta_dot_start[{j}]", "rad/s", f"initial rate of joint {j}", 0.0)
           for j in (1, 2)],

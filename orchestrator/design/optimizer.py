@@ -213,12 +213,12 @@ class Evaluator:
             self._complete(x, t, rec)
 
     # -- what the optimisers see ---------------------------------------------------------------
-    def f(self, rec) -> float:
+    def objective(self, rec) -> float:
         """Objective for the gradient methods (:data:`FAILED_VALUE` if not simulated)."""
         v = _value(rec)
         return FAILED_VALUE if not math.isfinite(v) else v
 
-    def c(self, rec) -> np.ndarray:
+    def constraints(self, rec) -> np.ndarray:
         """Constraint values (>= 0 feasible); -1 where unknown."""
         names = self.problem.constraint_names()
         vals = [rec.get("constraints", {}).get(n, math.nan) for n in names]
@@ -287,21 +287,22 @@ def _gradient_fns(ev, problem, scale: float):
     makes the first step jump to a corner of the box.
     """
     def fun(x):
-        return ev.f(ev.records([x])[0]) / scale
+        return ev.objective(ev.records([x])[0]) / scale
 
     def batch(x):
         pts, steps = _fd_points(problem, np.asarray(x, dtype=float))
         recs = ev.records(pts)
-        f0, c0 = ev.f(recs[0]), ev.c(recs[0])
-        g = np.array([(ev.f(r) - f0) / s for r, s in zip(recs[1:], steps, strict=True)]) / scale
-        J = np.array([(ev.c(r) - c0) / s for r, s in zip(recs[1:], steps, strict=True)]).T
+        f0, c0 = ev.objective(recs[0]), ev.constraints(recs[0])
+        pairs = list(zip(recs[1:], steps, strict=True))
+        g = np.array([(ev.objective(r) - f0) / s for r, s in pairs]) / scale
+        J = np.array([(ev.constraints(r) - c0) / s for r, s in pairs]).T
         return g, J
 
     def jac(x):
         return batch(x)[0]
 
     def cons(x):
-        return ev.c(ev.records([x])[0])
+        return ev.constraints(ev.records([x])[0])
 
     def cons_jac(x):
         return batch(x)[1]
@@ -353,7 +354,7 @@ def optimize(problem, evaluator: Evaluator) -> OptimizeResult:
 
             def cvec(X):
                 recs = evaluator.records(list(np.atleast_2d(X.T)))
-                return np.array([evaluator.c(r) for r in recs]).T
+                return np.array([evaluator.constraints(r) for r in recs]).T
 
             kw = {"maxiter": 20, "popsize": 5, "tol": 1e-3}
             kw.update(opts)

@@ -251,248 +251,305 @@ def design_problem(scenario: Scenario) -> DesignProblem:
     ScenarioError
         Listing every problem, at JSON paths under ``$.optimize``.
     """
-    src = scenario.source
-    opt = scenario.optimize
-    if not opt:
-        raise ScenarioError(src, [Problem("$.optimize", "expected an 'optimize' section (the "
-                                                        "design problem) but found none")])
-    problems: list[Problem] = []
+    if not scenario.optimize:
+        raise ScenarioError(scenario.source, [Problem(
+            "$.optimize", "expected an 'optimize' section (the design problem) but found none")])
+    return _OptimizeSection(scenario).resolve()
 
-    def add(path, message):
-        problems.append(Problem("$.optimize" + path, message))
 
-    models = {}
-    for name, inst in scenario.instances.items():
-        try:
-            models[name] = read_description(inst.fmu)
-        except FmuDescriptionError:  # the loader has already reported unreadable FMUs
-            pass
-    names = list(scenario.instances)
-    reg = opt.get("regulator")
-    if reg is not None:
-        if reg["controller"] not in names:
-            add(".regulator.controller", f"unknown instance: expected one of "
-                                         f"{', '.join(names)} but found {reg['controller']!r}")
-        if not scenario.reference:
-            add(".regulator", "expected the scenario's 'reference' section (which instance is "
-                              "the beam) to design LQR gains, but found none")
+# Where a problem of the evaluation scenario lies in the file: the evaluation scenario's
+# coupling, step and stop come from $.optimize.evaluation (longest prefix first).
+_EVALUATION_PATHS = (("$.experiment.step", "$.optimize.evaluation.step"),
+                     ("$.experiment.stop", "$.optimize.evaluation.stop"),
+                     ("$.coupling", "$.optimize.evaluation.coupling"))
 
-    # -- evaluation scenario ------------------------------------------------------------------
-    evaluation_spec = opt.get("evaluation", {})
-    step = float(evaluation_spec.get("step", scenario.coupling.step))
-    t0 = float(scenario.start)
 
-    def on_grid(path, t):
-        k = (t - t0) / step
-        if t <= t0 or abs(k - round(k)) > _GRID_TOL * max(1.0, k):
-            add(path, f"expected an instant after start = {number_text(t0)} s on the communication "
-                      f"grid (step {number_text(step)} s) but found {number_text(t)}")
+def _evaluation_path(path: str) -> str:
+    for prefix, moved in _EVALUATION_PATHS:
+        if path == prefix or path.startswith(prefix + ".") or path.startswith(prefix + "["):
+            return moved + path[len(prefix):]
+    return path
+
+
+class _OptimizeSection:
+    """Reads ``$.optimize`` section by section, collecting every problem."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.spec = scenario.optimize
+        self.problems: list[Problem] = []
+        self.names = list(scenario.instances)
+        self.models = {}
+        for name, inst in scenario.instances.items():
+            try:
+                self.models[name] = read_description(inst.fmu)
+            except FmuDescriptionError:  # the loader has already reported unreadable FMUs
+                pass
+        self.regulator = self.spec.get("regulator")
+        self.evaluation_spec = self.spec.get("evaluation", {})
+        self.step = float(self.evaluation_spec.get("step", scenario.coupling.step))
+        self.t0 = float(scenario.start)
+        self.signals: list[str] = []   # every output the objective and constraints read
+        self.instants = [self.t0]      # every instant they read
+        self.needs_end = False         # a constraint over the whole run
+        self.taken: set[str] = set()   # term and constraint names
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def add(self, path: str, message: str) -> None:
+        self.problems.append(Problem("$.optimize" + path, message))
+
+    def on_grid(self, path: str, t: float) -> bool:
+        k = (t - self.t0) / self.step
+        if t <= self.t0 or abs(k - round(k)) > _GRID_TOL * max(1.0, k):
+            self.add(path, f"expected an instant after start = {number_text(self.t0)} s on the "
+                           f"communication grid (step {number_text(self.step)} s) but found "
+                           f"{number_text(t)}")
             return False
         return True
 
-    signals: list[str] = []
+    def instant(self, path: str, t: float) -> None:
+        if self.on_grid(path, t):
+            self.instants.append(t)
 
-    def signal(path, ref):
+    def signal(self, path: str, ref: str) -> None:
         inst, _, var = ref.partition(".")
-        if inst not in names:
-            add(path, f"unknown instance: expected one of {', '.join(names)} but found "
-                      f"{inst!r}")
+        if inst not in self.names:
+            self.add(path, f"unknown instance: expected one of {', '.join(self.names)} but "
+                           f"found {inst!r}")
             return
-        if inst in models:
-            _, msg = lookup_variable(models[inst], inst, var, "output")
+        if inst in self.models:
+            _, msg = lookup_variable(self.models[inst], inst, var, "output")
             if msg:
-                add(path, msg)
+                self.add(path, msg)
                 return
-        if ref not in signals:
-            signals.append(ref)
+        if ref not in self.signals:
+            self.signals.append(ref)
 
-    # -- variables -----------------------------------------------------------------------------
-    variables = []
-    seen = {}
-    for i, v in enumerate(opt["variables"]):
-        path = f".variables[{i}]"
-        name = v["name"]
-        if name in seen:
-            add(path + ".name", f"expected each design variable once but found {name!r} again "
-                                f"(first at $.optimize.variables[{seen[name]}])")
-            continue
-        seen[name] = i
-        inst, dot, var = name.partition(".")
-        start = v.get("start")
-        if inst == LQR_INSTANCE:
-            m = _LQR_NAME.match(var)
-            if reg is None:
-                add(path + ".name", f"expected an 'optimize.regulator' section for the LQR "
-                                    f"weight {name!r} but found none")
-                continue
-            if not m:
-                add(path + ".name", f"expected lqr.Q[i] or lqr.R[i] (1-based diagonal index) "
-                                    f"but found {name!r}")
-                continue
-            size = len(reg[m.group(1)])
-            if int(m.group(2)) > size:
-                add(path + ".name", f"expected an index in 1..{size} (the length of "
-                                    f"regulator.{m.group(1)}) but found {name!r}")
-                continue
-            if start is None:
-                start = reg[m.group(1)][int(m.group(2)) - 1]
-        else:
-            if not dot or inst not in names:
-                add(path + ".name", f"expected \"instance.variable\" with an instance of "
-                                    f"{', '.join(names)} (or lqr.Q[i] / lqr.R[i]) but found "
-                                    f"{name!r}")
-                continue
-            if inst in models:
-                mv, msg = lookup_variable(models[inst], inst, var, "settable")
-                if msg:
-                    add(path + ".name", msg)
-                    continue
-                if mv.causality != "parameter" or mv.type != "Real":
-                    add(path + ".name", f"expected a Real parameter but found {name!r}, "
-                                        f"{'an' if mv.type == 'Integer' else 'a'} {mv.type} "
-                                        f"{mv.causality}")
-                    continue
-                for which, limit in (("lower", mv.min), ("upper", mv.max)):
-                    bad = limit is not None and (v[which] < limit if which == "lower"
-                                                 else v[which] > limit)
-                    if bad:
-                        add(f"{path}.{which}", f"expected a bound inside the FMU's range of "
-                                               f"{name} ({which} limit {number_text(limit)}) but "
-                                               f"found {number_text(v[which])}")
-            if reg is not None and inst == reg["controller"] and var.startswith("G["):
-                add(path + ".name", f"expected no gain variables when the regulator is "
-                                    f"parameterised by LQR weights but found {name!r}")
-                continue
-            if start is None:
-                start = scenario.instances[inst].parameters.get(var)
-                if start is None:
-                    add(path, f"expected a 'start' (the instances.{inst}.parameters of this "
-                              f"file do not set {var}) but found none")
-                    continue
-        lo, hi = float(v["lower"]), float(v["upper"])
-        scale = v.get("scale", "linear")
-        if not lo < hi:
-            add(path + ".upper", f"expected upper > lower = {number_text(lo)} but found "
-                                 f"{number_text(hi)}")
-            continue
-        if scale == "log" and lo <= 0:
-            add(path + ".lower", f"expected lower > 0 for scale 'log' but found {number_text(lo)}")
-            continue
-        if not lo <= start <= hi:
-            add(path + ".start", f"expected a start in [{number_text(lo)}, {number_text(hi)}] "
-                                 f"but found {number_text(start)}")
-            continue
-        variables.append(DesignVariable(name, lo, hi, float(start), scale))
-
-    # -- objective -------------------------------------------------------------------------------
-    last = [t0]
-    objective = []
-    taken = set()
-
-    def unique(base, idx):
-        name = base if base not in taken else f"{base}_{idx}"
-        taken.add(name)
+    def unique(self, base: str, index: int) -> str:
+        name = base if base not in self.taken else f"{base}_{index}"
+        self.taken.add(name)
         return name
 
-    for i, term in enumerate(opt["objective"]):
-        path = f".objective[{i}]"
-        t = dict(_OBJECTIVE_DEFAULTS)
-        t.update(copy.deepcopy(term))
-        t["name"] = unique(term.get("name", term["type"]), i)
-        kind = term["type"]
-        if kind == "point":
-            if on_grid(path + ".time", float(term["time"])):
-                last.append(float(term["time"]))
-            for j, entry in enumerate(term["terms"]):
-                signal(f"{path}.terms[{j}].signal", entry["signal"])
-            t["terms"] = [dict(e, target=e.get("target", 0.0)) for e in term["terms"]]
-        elif kind == "modal_ise":
-            for j, ref in enumerate(term["signals"]):
-                signal(f"{path}.signals[{j}]", ref)
+    # -- sections --------------------------------------------------------------------------------
+    def check_regulator(self) -> None:
+        reg = self.regulator
+        if reg is None:
+            return
+        if reg["controller"] not in self.names:
+            self.add(".regulator.controller", f"unknown instance: expected one of "
+                                              f"{', '.join(self.names)} but found "
+                                              f"{reg['controller']!r}")
+        if not self.scenario.reference:
+            self.add(".regulator", "expected the scenario's 'reference' section (which "
+                                   "instance is the beam) to design LQR gains, but found none")
+
+    def variables(self) -> list[DesignVariable]:
+        out, seen = [], {}
+        for i, v in enumerate(self.spec["variables"]):
+            path = f".variables[{i}]"
+            name = v["name"]
+            if name in seen:
+                self.add(path + ".name", f"expected each design variable once but found "
+                                         f"{name!r} again (first at "
+                                         f"$.optimize.variables[{seen[name]}])")
+                continue
+            seen[name] = i
+            if name.partition(".")[0] == LQR_INSTANCE:
+                start = self.lqr_weight_start(path, v)
+            else:
+                start = self.parameter_start(path, v)
+            if start is not None and self.bounds_hold(path, v, start):
+                out.append(DesignVariable(name, float(v["lower"]), float(v["upper"]),
+                                          float(start), v.get("scale", "linear")))
+        return out
+
+    def lqr_weight_start(self, path: str, v: dict):
+        """The start of an LQR weight ``lqr.Q[i]`` / ``lqr.R[i]``, or None (a problem)."""
+        name, reg = v["name"], self.regulator
+        m = _LQR_NAME.match(name.partition(".")[2])
+        if reg is None:
+            self.add(path + ".name", f"expected an 'optimize.regulator' section for the LQR "
+                                     f"weight {name!r} but found none")
+            return None
+        if not m:
+            self.add(path + ".name", f"expected lqr.Q[i] or lqr.R[i] (1-based diagonal index) "
+                                     f"but found {name!r}")
+            return None
+        size = len(reg[m.group(1)])
+        if int(m.group(2)) > size:
+            self.add(path + ".name", f"expected an index in 1..{size} (the length of "
+                                     f"regulator.{m.group(1)}) but found {name!r}")
+            return None
+        start = v.get("start")
+        return reg[m.group(1)][int(m.group(2)) - 1] if start is None else start
+
+    def parameter_start(self, path: str, v: dict):
+        """The start of an FMU parameter ``instance.variable``, or None (a problem)."""
+        name, reg = v["name"], self.regulator
+        inst, dot, var = name.partition(".")
+        if not dot or inst not in self.names:
+            self.add(path + ".name", f"expected \"instance.variable\" with an instance of "
+                                     f"{', '.join(self.names)} (or lqr.Q[i] / lqr.R[i]) but "
+                                     f"found {name!r}")
+            return None
+        if inst in self.models:
+            mv, msg = lookup_variable(self.models[inst], inst, var, "settable")
+            if msg:
+                self.add(path + ".name", msg)
+                return None
+            if mv.causality != "parameter" or mv.type != "Real":
+                self.add(path + ".name", f"expected a Real parameter but found {name!r}, "
+                                         f"{'an' if mv.type == 'Integer' else 'a'} {mv.type} "
+                                         f"{mv.causality}")
+                return None
+            for which, limit in (("lower", mv.min), ("upper", mv.max)):
+                bad = limit is not None and (v[which] < limit if which == "lower"
+                                             else v[which] > limit)
+                if bad:
+                    self.add(f"{path}.{which}", f"expected a bound inside the FMU's range of "
+                                                f"{name} ({which} limit {number_text(limit)}) "
+                                                f"but found {number_text(v[which])}")
+        if reg is not None and inst == reg["controller"] and var.startswith("G["):
+            self.add(path + ".name", f"expected no gain variables when the regulator is "
+                                     f"parameterised by LQR weights but found {name!r}")
+            return None
+        start = v.get("start")
+        if start is None:
+            start = self.scenario.instances[inst].parameters.get(var)
+            if start is None:
+                self.add(path, f"expected a 'start' (the instances.{inst}.parameters of this "
+                               f"file do not set {var}) but found none")
+        return start
+
+    def bounds_hold(self, path: str, v: dict, start) -> bool:
+        lo, hi = float(v["lower"]), float(v["upper"])
+        if not lo < hi:
+            self.add(path + ".upper", f"expected upper > lower = {number_text(lo)} but found "
+                                      f"{number_text(hi)}")
+            return False
+        if v.get("scale", "linear") == "log" and lo <= 0:
+            self.add(path + ".lower", f"expected lower > 0 for scale 'log' but found "
+                                      f"{number_text(lo)}")
+            return False
+        if not lo <= start <= hi:
+            self.add(path + ".start", f"expected a start in [{number_text(lo)}, "
+                                      f"{number_text(hi)}] but found {number_text(start)}")
+            return False
+        return True
+
+    def objective(self) -> list[dict]:
+        out = []
+        for i, term in enumerate(self.spec["objective"]):
+            path = f".objective[{i}]"
+            t = dict(_OBJECTIVE_DEFAULTS)
+            t.update(copy.deepcopy(term))
+            t["name"] = self.unique(term.get("name", term["type"]), i)
+            kind = term["type"]
+            if kind == "point":
+                self.instant(path + ".time", float(term["time"]))
+                for j, entry in enumerate(term["terms"]):
+                    self.signal(f"{path}.terms[{j}].signal", entry["signal"])
+                t["terms"] = [dict(e, target=e.get("target", 0.0)) for e in term["terms"]]
+            elif kind == "modal_ise":
+                for j, ref in enumerate(term["signals"]):
+                    self.signal(f"{path}.signals[{j}]", ref)
+            else:
+                self.signal(path + ".signal", term["signal"])
+            out.append(t)
+        return out
+
+    def constraints(self) -> list[dict]:
+        out = []
+        for i, con in enumerate(self.spec.get("constraints", [])):
+            path = f".constraints[{i}]"
+            c = dict(_CONSTRAINT_DEFAULTS.get(con["type"], {}))
+            c.update(copy.deepcopy(con))
+            kind = con["type"]
+            c["name"] = self.unique(f"{kind}:{con['drive']}" if "drive" in con else
+                                    f"{kind}:{con['signal']}" if "signal" in con else kind, i)
+            if kind in ("min_ratio", "convex"):
+                self.check_drive(path, con["drive"])
+            elif kind == "signal_bounds":
+                self.signal(path + ".signal", con["signal"])
+                if "lower" not in con and "upper" not in con:
+                    self.add(path, "expected 'lower', 'upper' or both but found neither")
+                elif "lower" in con and "upper" in con and not con["lower"] <= con["upper"]:
+                    self.add(path + ".upper", f"expected upper >= lower = "
+                                              f"{number_text(con['lower'])} but found "
+                                              f"{number_text(con['upper'])}")
+                self.when(path, con)
+            elif kind == "final_angle":
+                self.signal(path + ".signal", con["signal"])
+                self.when(path, con)
+            elif kind == "stable" and not self.scenario.reference:
+                self.add(path, "expected the scenario's 'reference' section (beam, drives, "
+                               "controller roles) to linearise the closed loop, but found none")
+            out.append(c)
+        return out
+
+    def check_drive(self, path: str, drive: str) -> None:
+        if drive not in self.names:
+            self.add(path + ".drive", f"unknown instance: expected one of "
+                                      f"{', '.join(self.names)} but found {drive!r}")
+        elif self.scenario.instances[drive].builtin != "MotorGear":
+            self.add(path + ".drive", f"expected a MotorGear instance (the gear law lives "
+                                      f"there) but found {drive!r} "
+                                      f"({self.scenario.instances[drive].fmu.name})")
+
+    def when(self, path: str, con: dict) -> None:
+        """A constraint at one instant, or over the whole run."""
+        if "time" in con:
+            self.instant(path + ".time", float(con["time"]))
         else:
-            signal(path + ".signal", term["signal"])
-        objective.append(t)
+            self.needs_end = True
 
-    # -- constraints -------------------------------------------------------------------------------
-    constraints = []
-    needs_end = False
-    for i, con in enumerate(opt.get("constraints", [])):
-        path = f".constraints[{i}]"
-        c = dict(_CONSTRAINT_DEFAULTS.get(con["type"], {}))
-        c.update(copy.deepcopy(con))
-        kind = con["type"]
-        c["name"] = unique(f"{kind}:{con['drive']}" if "drive" in con else
-                           f"{kind}:{con['signal']}" if "signal" in con else kind, i)
-        if kind in ("min_ratio", "convex"):
-            drive = con["drive"]
-            if drive not in names:
-                add(path + ".drive", f"unknown instance: expected one of {', '.join(names)} "
-                                     f"but found {drive!r}")
-            elif scenario.instances[drive].builtin != "MotorGear":
-                add(path + ".drive", f"expected a MotorGear instance (the gear law lives "
-                                     f"there) but found {drive!r} "
-                                     f"({scenario.instances[drive].fmu.name})")
-        elif kind == "signal_bounds":
-            signal(path + ".signal", con["signal"])
-            if "lower" not in con and "upper" not in con:
-                add(path, "expected 'lower', 'upper' or both but found neither")
-            elif "lower" in con and "upper" in con and not con["lower"] <= con["upper"]:
-                add(path + ".upper", f"expected upper >= lower = {number_text(con['lower'])} but "
-                                     f"found {number_text(con['upper'])}")
-            if "time" in con:
-                if on_grid(path + ".time", float(con["time"])):
-                    last.append(float(con["time"]))
-            else:
-                needs_end = True
-        elif kind == "final_angle":
-            signal(path + ".signal", con["signal"])
-            if "time" in con:
-                if on_grid(path + ".time", float(con["time"])):
-                    last.append(float(con["time"]))
-            else:
-                needs_end = True
-        elif kind == "stable" and not scenario.reference:
-            add(path, "expected the scenario's 'reference' section (beam, drives, controller "
-                      "roles) to linearise the closed loop, but found none")
-        constraints.append(c)
-
-    stop = evaluation_spec.get("stop")
-    if stop is None:
-        trajectory = any(t["type"] != "point" for t in objective) or needs_end
-        stop = scenario.stop if trajectory or len(last) == 1 else max(last)
-    else:
+    def evaluation_stop(self, objective: list[dict]) -> float:
+        stop = self.evaluation_spec.get("stop")
+        if stop is None:
+            trajectory = any(t["type"] != "point" for t in objective) or self.needs_end
+            return (self.scenario.stop if trajectory or len(self.instants) == 1
+                    else max(self.instants))
         stop = float(stop)
-        on_grid(".evaluation.stop", stop)
-        late = [t for t in last if t > stop + _GRID_TOL]
+        self.on_grid(".evaluation.stop", stop)
+        late = [t for t in self.instants if t > stop + _GRID_TOL]
         if late:
-            add(".evaluation.stop", f"expected a stop at or after every instant the objective "
-                                    f"and constraints read (latest {number_text(max(late))} s) but "
-                                    f"found {number_text(stop)}")
+            self.add(".evaluation.stop", f"expected a stop at or after every instant the "
+                                         f"objective and constraints read (latest "
+                                         f"{number_text(max(late))} s) but found "
+                                         f"{number_text(stop)}")
+        return stop
 
-    alg = dict(opt.get("algorithm", {}))
-    if problems:
-        raise ScenarioError(src, problems)
+    def evaluation_scenario(self, stop: float) -> tuple[Scenario, dict]:
+        """The scenario each design is simulated with, and the FMU files it uses."""
+        raw, fmu_files = resolved_raw(self.scenario)
+        raw.pop("cases", None)
+        raw["experiment"] = dict(raw["experiment"], stop=stop, step=self.step)
+        if "coupling" in self.evaluation_spec:
+            raw["coupling"] = copy.deepcopy(self.evaluation_spec["coupling"])
+        outputs = list(self.scenario.outputs)
+        raw["outputs"] = outputs + [s for s in self.signals if s not in outputs]
+        try:
+            return parse_scenario(raw, self.scenario.source,
+                                  resolve_fmu=fmu_files.__getitem__), fmu_files
+        except ScenarioError as exc:
+            raise ScenarioError(self.scenario.source,
+                                [Problem(_evaluation_path(p.path), p.message)
+                                 for p in exc.problems]) from None
 
-    raw, fmu_files = resolved_raw(scenario)
-    raw.pop("cases", None)
-    raw["experiment"] = dict(raw["experiment"], stop=stop, step=step)
-    if "coupling" in evaluation_spec:
-        raw["coupling"] = copy.deepcopy(evaluation_spec["coupling"])
-    outputs = list(scenario.outputs)
-    raw["outputs"] = outputs + [s for s in signals if s not in outputs]
-    try:
-        evaluation = parse_scenario(raw, src, resolve_fmu=fmu_files.__getitem__)
-    except ScenarioError as exc:
-        moved = []
-        for p in exc.problems:
-            where = p.path.replace("$.coupling", "$.optimize.evaluation.coupling")
-            where = where.replace("$.experiment.step", "$.optimize.evaluation.step")
-            where = where.replace("$.experiment.stop", "$.optimize.evaluation.stop")
-            moved.append(Problem(where, p.message))
-        raise ScenarioError(src, moved) from None
-    return DesignProblem(
-        scenario=scenario, evaluation=evaluation, variables=tuple(variables),
-        objective=tuple(objective), constraints=tuple(constraints), regulator=reg,
-        method=alg.get("method", "SLSQP"), options=dict(alg.get("options", {})),
-        fd_step=float(alg.get("fd_step", 1e-3)), seed=int(alg.get("seed", 1)),
-        max_evaluations=alg.get("max_evaluations"), fmu_files=fmu_files)
+    def resolve(self) -> DesignProblem:
+        self.check_regulator()
+        variables = self.variables()
+        objective = self.objective()
+        constraints = self.constraints()
+        stop = self.evaluation_stop(objective)
+        if self.problems:
+            raise ScenarioError(self.scenario.source, self.problems)
+        evaluation, fmu_files = self.evaluation_scenario(stop)
+        alg = dict(self.spec.get("algorithm", {}))
+        return DesignProblem(
+            scenario=self.scenario, evaluation=evaluation, variables=tuple(variables),
+            objective=tuple(objective), constraints=tuple(constraints),
+            regulator=self.regulator, method=alg.get("method", "SLSQP"),
+            options=dict(alg.get("options", {})), fd_step=float(alg.get("fd_step", 1e-3)),
+            seed=int(alg.get("seed", 1)), max_evaluations=alg.get("max_evaluations"),
+            fmu_files=fmu_files)
