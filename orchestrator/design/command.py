@@ -16,7 +16,14 @@ import signal
 import sys
 from pathlib import Path
 
-from ..errors import EvaluationError, LogError
+from ..errors import (
+    EXIT_FAILURE,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    EvaluationError,
+    LogError,
+)
 from ..files import atomic_write_text
 from ..scenario import ScenarioError, load_scenario
 from . import optimizer
@@ -184,103 +191,134 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
     return {name: out[name] for name in cases}
 
 
-def optimize_main(argv=None) -> int:
-    """Run ``orchestrate optimize``; see ``--help``."""
-    args = _parser().parse_args(argv)
+class _Refused(Exception):
+    """A user error: its text goes to stderr as it is, exit code 2, nothing written."""
+
+
+def _problem_from(args):
+    """The design problem of the scenario, with the command line's overrides."""
     try:
         problem = design_problem(load_scenario(args.scenario))
     except ScenarioError as exc:
-        print(exc, file=sys.stderr)
-        return 2
+        raise _Refused(str(exc)) from None
     changes = {}
     if args.method:
         changes["method"] = args.method
     if args.max_evaluations is not None:
         if args.max_evaluations < 1:
-            print("--max-evaluations: expected a whole number >= 1 but found "
-                  f"{args.max_evaluations}", file=sys.stderr)
-            return 2
+            raise _Refused("--max-evaluations: expected a whole number >= 1 but found "
+                           f"{args.max_evaluations}")
         changes["max_evaluations"] = args.max_evaluations
-    if changes:
-        problem = dataclasses.replace(problem, **changes)
     if args.workers is not None and args.workers < 0:
-        print(f"--workers: expected a whole number >= 0 but found {args.workers}",
-              file=sys.stderr)
-        return 2
+        raise _Refused(f"--workers: expected a whole number >= 0 but found {args.workers}")
+    return dataclasses.replace(problem, **changes) if changes else problem
+
+
+def _output_of(args, problem) -> tuple[Path, Path]:
+    """``DIR`` and its evaluation log; refuses to start over an existing log unasked."""
     out = Path(args.out) if args.out else problem.scenario.output_dir
     log_path = out / "evaluations.jsonl"
     if log_path.exists() and not args.resume:
-        print(f"orchestrate optimize: {log_path} exists: pass --resume to continue that "
-              f"optimisation, or choose another --out (nothing was overwritten)",
-              file=sys.stderr)
-        return 2
+        raise _Refused(f"orchestrate optimize: {log_path} exists: pass --resume to continue "
+                       f"that optimisation, or choose another --out (nothing was overwritten)")
     mismatch = _fingerprint_mismatch(out, problem) if args.resume else None
     if mismatch:
-        print(f"orchestrate optimize: {mismatch}", file=sys.stderr)
-        return 2
-    client = bar = log = None
-    stop = _StopRequest()
-    stop.install()
+        raise _Refused(f"orchestrate optimize: {mismatch}")
+    return out, log_path
+
+
+def _connect(args):
+    """The Dask client (None in-process), before anything is written to DIR."""
+    if args.workers == 0:
+        return None
     try:
-        if args.workers != 0:  # connect first: a failure leaves nothing behind in DIR
-            try:
-                client = optimizer.start_client(args.scheduler, args.workers)
-            except OSError as exc:
-                where = (f"--scheduler {args.scheduler}: cannot connect" if args.scheduler
-                         else "cannot start a local Dask cluster")
-                print(f"orchestrate optimize: {where} ({exc})", file=sys.stderr)
-                return 2
+        return optimizer.start_client(args.scheduler, args.workers)
+    except OSError as exc:
+        where = (f"--scheduler {args.scheduler}: cannot connect" if args.scheduler
+                 else "cannot start a local Dask cluster")
+        raise _Refused(f"orchestrate optimize: {where} ({exc})") from None
+
+
+def _search(args, problem, client, log, stop):
+    """Run the optimiser over the log, with a progress bar unless ``--no-progress``."""
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=problem.max_evaluations, desc="evaluations", unit="eval",
+                   mininterval=0.5)
+    try:
+        evaluator = optimizer.Evaluator(problem, client, log, bar, problem.max_evaluations,
+                                        should_stop=stop)
+        if log.records:
+            print(f"resuming: {len(log.records)} evaluation(s) in {log.path}", file=sys.stderr)
+        return optimizer.optimize(problem, evaluator)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _report(args, problem, result, client, out: Path) -> int:
+    """``optimized.json``, the report cases and files, and the closing line."""
+    optimized = None
+    if result.best is not None:
+        optimized = optimized_scenario(problem, result.best["parameters"], out)
+    cases = {} if args.no_report else _simulate_cases(client, problem, result,
+                                                      not args.no_progress)
+    extra = {"workers": "in-process" if client is None else
+             len(client.scheduler_info().get("workers", {}))}
+    write_report(out, problem, result, cases, optimized, extra)
+    best = "none" if result.best is None else f"{result.best['objective']:.6g}"
+    print(f"{problem.scenario.name}: {result.method} {result.status} ({result.message}); "
+          f"objective {result.start.get('objective')!s:.10} -> {best}; "
+          f"{result.evaluations} designs ({result.new} simulated, {result.cached} cached) "
+          f"in {result.wall_time:.1f} s; wrote {out}")
+    return EXIT_OK if result.best is not None else EXIT_FAILURE
+
+
+def _close(client) -> None:
+    if client is not None:
+        cluster = client.cluster
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def optimize_main(argv=None) -> int:
+    """Run ``orchestrate optimize``; see ``--help``."""
+    args = _parser().parse_args(argv)
+    client = log = log_path = None
+    stop = _StopRequest()
+    try:
+        problem = _problem_from(args)
+        out, log_path = _output_of(args, problem)
+        stop.install()
+        client = _connect(args)
         out.mkdir(parents=True, exist_ok=True)
         try:
             log = EvaluationLog.open(log_path, args.resume)
         except LogError as exc:
-            print(f"orchestrate optimize: {exc}", file=sys.stderr)
-            return 2
+            raise _Refused(f"orchestrate optimize: {exc}") from None
         _write_fingerprint(out, problem)
-        if not args.no_progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=problem.max_evaluations, desc="evaluations", unit="eval",
-                       mininterval=0.5)
-        evaluator = optimizer.Evaluator(problem, client, log, bar, problem.max_evaluations,
-                              should_stop=stop)
-        if log.records:
-            print(f"resuming: {len(log.records)} evaluation(s) in {log.path}", file=sys.stderr)
         try:
-            result = optimizer.optimize(problem, evaluator)
+            result = _search(args, problem, client, log, stop)
         except EvaluationError as exc:
             print(f"orchestrate optimize: {exc}", file=sys.stderr)
-            return 1
-        if bar is not None:
-            bar.close()
-            bar = None
-        optimized = None
-        if result.best is not None:
-            optimized = optimized_scenario(problem, result.best["parameters"], out)
-        cases = {} if args.no_report else _simulate_cases(client, problem, result,
-                                                               not args.no_progress)
-        extra = {"workers": "in-process" if client is None else
-                 len(client.scheduler_info().get("workers", {}))}
-        write_report(out, problem, result, cases, optimized, extra)
-        best = "none" if result.best is None else f"{result.best['objective']:.6g}"
-        print(f"{problem.scenario.name}: {result.method} {result.status} ({result.message}); "
-              f"objective {result.start.get('objective')!s:.10} -> {best}; "
-              f"{result.evaluations} designs ({result.new} simulated, {result.cached} cached) "
-              f"in {result.wall_time:.1f} s; wrote {out}")
-        return 0 if result.best is not None else 1
+            return EXIT_FAILURE
+        return _report(args, problem, result, client, out)
+    except _Refused as exc:
+        print(exc, file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
+        if log_path is None:
+            print("\norchestrate optimize: interrupted before it started", file=sys.stderr)
+            return EXIT_INTERRUPTED
         kept = 0 if log is None else len(log.records)
         print(f"\norchestrate optimize: interrupted; {kept} evaluation(s) are in {log_path}: "
               f"run again with --resume to continue", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     finally:
         stop.restore()
-        if bar is not None:
-            bar.close()
         if log is not None:
             log.close()
-        if client is not None:
-            cluster = client.cluster
-            client.close()
-            if cluster is not None:
-                cluster.close()
+        _close(client)

@@ -165,15 +165,27 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
     rows = case_table(cases, signals)
     if rows:
         atomic_write_text(out_dir / "cases.csv", _csv(rows))
-
         runs = {c: (np.asarray(r["t"]), {k: np.asarray(v) for k, v in r["data"].items()})
                 for c, r in cases.items()}
         figs = plot_results(out_dir, runs, problem.scenario,
                             f"{name}: cases over the experiment (co-simulation)")
         extra = dict(extra, figures=", ".join(f.name for f in figs))
     _plot_history(out_dir / "history.png", result.history, f"{name}: {result.method}")
+    summary = _summary(problem, result, rows, extra)
+    atomic_write_text(out_dir / "result.json",
+                      json.dumps(finite_json(summary), indent=2, allow_nan=False) + "\n")
+    md = (_result_section(problem, result, extra) + _variables_section(problem, result)
+          + _cases_section(rows, cases, signals, extra)
+          + ["## History", "", "![history](history.png)", "",
+             "Every evaluation is in `evaluations.jsonl`; `optimized.json` runs with "
+             "`orchestrate run`.", ""])
+    atomic_write_text(out_dir / "report.md", "\n".join(md))
+
+
+def _summary(problem, result, rows: list[dict], extra: dict) -> dict:
+    """The content of ``result.json``."""
     best, start = result.best, result.start
-    summary = {
+    return {
         "scenario": str(problem.scenario.source), "method": result.method,
         "status": result.status, "success": result.success, "message": result.message,
         "iterations": result.nit, "evaluations": result.evaluations, "simulated": result.new,
@@ -183,10 +195,11 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
                                            ("id", "objective", "status", "constraints",
                                             "design", "parameters")},
         "cases": rows, **extra}
-    atomic_write_text(out_dir / "result.json",
-                      json.dumps(finite_json(summary), indent=2, allow_nan=False) + "\n")
 
-    md = [f"# Integrated design: {name}", "",
+
+def _result_section(problem, result, extra: dict) -> list[str]:
+    best, start = result.best, result.start
+    md = [f"# Integrated design: {problem.scenario.name}", "",
           f"{problem.scenario.description}", "",
           "## Result", "",
           f"- method: {result.method}; status: **{result.status}**; message: {result.message}",
@@ -195,43 +208,47 @@ def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dic
           f"wall time {result.wall_time:.1f} s",
           f"- objective: start {_fmt(start.get('objective'))} ({start.get('status')}) -> "
           f"best feasible {_fmt(None if best is None else best.get('objective'))}", ""]
-    for k, v in extra.items():
-        md.append(f"- {k}: {v}")
-    md += ["", "## Design variables", ""]
-    vrows = []
-    for v in problem.variables:
-        vrows.append({"variable": v.name, "lower": v.lower, "upper": v.upper,
-                      "start": v.start,
-                      "optimum": math.nan if best is None else best["design"][v.name],
-                      "at bound": "" if best is None else (
-                          "lower" if math.isclose(best["design"][v.name], v.lower, rel_tol=1e-6,
-                                                  abs_tol=1e-12) else
-                          "upper" if math.isclose(best["design"][v.name], v.upper,
-                                                  rel_tol=1e-6, abs_tol=1e-12) else "")})
-    md.append(_md_table(vrows))
-    md += ["## Constraints (feasible when >= 0)", ""]
+    return md + [f"- {k}: {v}" for k, v in extra.items()]
+
+
+def _at_bound(value: float, v) -> str:
+    if math.isclose(value, v.lower, rel_tol=1e-6, abs_tol=1e-12):
+        return "lower"
+    if math.isclose(value, v.upper, rel_tol=1e-6, abs_tol=1e-12):
+        return "upper"
+    return ""
+
+
+def _variables_section(problem, result) -> list[str]:
+    """The design variables and the constraints, at the start and at the optimum."""
+    best, start = result.best, result.start
+    vrows = [{"variable": v.name, "lower": v.lower, "upper": v.upper, "start": v.start,
+              "optimum": math.nan if best is None else best["design"][v.name],
+              "at bound": "" if best is None else _at_bound(best["design"][v.name], v)}
+             for v in problem.variables]
     crows = [{"constraint": n, "start": start["constraints"].get(n),
               "optimum": None if best is None else best["constraints"].get(n)}
              for n in problem.constraint_names()]
-    md.append(_md_table(crows))
-    if rows:
-        md += ["## Cases over the full experiment", "",
-               "Co-simulated with the scenario's own experiment and coupling; objective terms "
-               "evaluated on these trajectories.", "", _md_table(rows)]
-        opt = cases.get("optimized")
-        if opt is not None:
-            red = []
-            for s in signals:
-                if ".q[" not in s or s not in opt["peaks"]:
-                    continue
-                for cname, res in cases.items():
-                    if cname != "optimized" and res["peaks"].get(s):
-                        cut = 100 * (1 - opt["peaks"][s] / res["peaks"][s])
-                        red.append({"signal": s, "against": cname,
-                                    "peak reduction": f"{cut:.1f} %"})
-            md += ["Peak reduction of the optimised design:", "", _md_table(red)]
-        md += [f"![cases]({f})" for f in extra["figures"].split(", ")] + [""]
-    md += ["## History", "", "![history](history.png)", "",
-           "Every evaluation is in `evaluations.jsonl`; `optimized.json` runs with "
-           "`orchestrate run`.", ""]
-    atomic_write_text(out_dir / "report.md", "\n".join(md))
+    return (["", "## Design variables", "", _md_table(vrows),
+             "## Constraints (feasible when >= 0)", "", _md_table(crows)])
+
+
+def _cases_section(rows: list[dict], cases: dict, signals: list[str], extra: dict) -> list[str]:
+    """The report cases over the full experiment and the optimum's peak reductions."""
+    if not rows:
+        return []
+    md = ["## Cases over the full experiment", "",
+          "Co-simulated with the scenario's own experiment and coupling; objective terms "
+          "evaluated on these trajectories.", "", _md_table(rows)]
+    opt = cases.get("optimized")
+    if opt is not None:
+        red = []
+        for s in signals:
+            if ".q[" not in s or s not in opt["peaks"]:
+                continue
+            for cname, res in cases.items():
+                if cname != "optimized" and res["peaks"].get(s):
+                    cut = 100 * (1 - opt["peaks"][s] / res["peaks"][s])
+                    red.append({"signal": s, "against": cname, "peak reduction": f"{cut:.1f} %"})
+        md += ["Peak reduction of the optimised design:", "", _md_table(red)]
+    return md + [f"![cases]({f})" for f in extra["figures"].split(", ")] + [""]
