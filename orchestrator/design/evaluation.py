@@ -242,36 +242,44 @@ def evaluate(task: dict) -> dict:
     try:
         sc = base.with_parameters(task["parameters"])
         values.update(_static_constraints(sc, task["constraints"]))
-        result = Master(sc, pool=pool).run()
-        if isinstance(result.error, KeyboardInterrupt):
-            raise KeyboardInterrupt  # the user's Ctrl-C / SIGTERM, not a bad design
-        if not result.complete:
-            rec["status"], rec["message"] = "failed", result.message
-        else:
-            bad = next((k for k, v in result.data.items()
-                        if not (np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP)), None)
-            if bad is not None:
-                rec["status"] = "diverged"
-                rec["message"] = f"{bad} left the finite range (|value| > {BLOW_UP:g} or NaN)"
-            else:
-                terms = objective_terms(result.t, result.data, task["objective"])
-                rec["terms"] = terms
-                rec["objective"] = float(sum(term["weight"] * terms[term["name"]]
-                                             for term in task["objective"]))
-                values.update(constraint_values(result.t, result.data, task["constraints"]))
+        _simulate(sc, pool, task, rec, values)
     except (ScenarioError, ParameterError) as exc:
         rec["status"], rec["message"] = "infeasible", f"parameters refused: {exc}"
     except (CoSimulationError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
         rec["status"], rec["message"] = "failed", f"{type(exc).__name__}: {exc}"
-    # in the problem's order; a constraint not computed (a refused design) is NaN
-    rec["constraints"] = {n: float(values.get(n, np.nan))
-                          for n in constraint_names(task["constraints"])}
+    _judge(rec, values, task["constraints"])
+    rec["wall_time"] = time.perf_counter() - start
+    rec["fmi"] = {"instantiated": pool.instantiated, "reused": pool.reused}
+    return rec
+
+
+def _simulate(sc, pool, task: dict, rec: dict, values: dict) -> None:
+    """Co-simulate one design; its objective terms into ``rec``, constraints into ``values``."""
+    result = Master(sc, pool=pool).run()
+    if isinstance(result.error, KeyboardInterrupt):
+        raise KeyboardInterrupt  # the user's Ctrl-C / SIGTERM, not a bad design
+    if not result.complete:
+        rec["status"], rec["message"] = "failed", result.message
+        return
+    bad = next((k for k, v in result.data.items()
+                if not (np.all(np.isfinite(v)) and np.max(np.abs(v)) <= BLOW_UP)), None)
+    if bad is not None:
+        rec["status"] = "diverged"
+        rec["message"] = f"{bad} left the finite range (|value| > {BLOW_UP:g} or NaN)"
+        return
+    terms = objective_terms(result.t, result.data, task["objective"])
+    rec["terms"] = terms
+    rec["objective"] = float(sum(term["weight"] * terms[term["name"]]
+                                 for term in task["objective"]))
+    values.update(constraint_values(result.t, result.data, task["constraints"]))
+
+
+def _judge(rec: dict, values: dict, constraints) -> None:
+    """Every constraint in the problem's order (NaN if not computed) and the verdict."""
+    rec["constraints"] = {n: float(values.get(n, np.nan)) for n in constraint_names(constraints)}
     violated = [n for n, v in rec["constraints"].items()
                 if not (np.isfinite(v) and v >= -FEASIBILITY_TOLERANCE)]
     rec["feasible"] = rec["status"] == "ok" and not violated
     if rec["status"] == "ok" and violated:
         rec["status"] = "infeasible"
         rec["message"] = "violated: " + ", ".join(violated)
-    rec["wall_time"] = time.perf_counter() - start
-    rec["fmi"] = {"instantiated": pool.instantiated, "reused": pool.reused}
-    return rec
