@@ -7,6 +7,7 @@ exit code (0 ok, 1 a failed run or check, 2 bad usage), so tests call it in-proc
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from slewgear import __version__
@@ -14,79 +15,31 @@ from slewgear import __version__
 __all__ = ["main", "entry"]
 
 
-def _cases(argv: list[str]) -> int:
-    from slewgear.reference import main as reference_main
-
-    return reference_main(argv)
-
-
-def _build(argv: list[str]) -> int:
-    from .fmu.build import main as build_main
-
-    return build_main(argv)
-
-
-def _run(argv: list[str]) -> int:
-    from .cosim.subcommands import run_main
-
-    return run_main(argv)
-
-
-def _reference(argv: list[str]) -> int:
-    from .cosim.subcommands import reference_main
-
-    return reference_main(argv)
-
-
-def _compare(argv: list[str]) -> int:
-    from .cosim.subcommands import compare_main
-
-    return compare_main(argv)
-
-
-def _convergence(argv: list[str]) -> int:
-    from .cosim.subcommands import convergence_main
-
-    return convergence_main(argv)
-
-
-def _optimize(argv: list[str]) -> int:
-    from .design.command import optimize_main
-
-    return optimize_main(argv)
-
-
-def _export_ssp(argv: list[str]) -> int:
-    from .export.ssp import main as ssp_main
-
-    return ssp_main(argv)
-
-
-def _crosscheck(argv: list[str]) -> int:
-    from .fmu.crosscheck import main as crosscheck_main
-
-    return crosscheck_main(argv)
-
-
-def _gear(argv: list[str]) -> int:
-    from .export.gear import main as gear_main
-
-    return gear_main(argv)
-
-
 _COMMANDS = {
-    "run": (_run, "co-simulate a scenario: results.csv, results.json, PNG plots"),
-    "reference": (_reference, "the monolithic reference model of a scenario, as CSV"),
-    "compare": (_compare, "co-simulation against the monolithic reference, per signal"),
-    "convergence": (_convergence, "error against the reference as the step is halved"),
-    "optimize": (_optimize, "integrated design: tune FMU parameters by co-simulation on Dask"),
-    "export-ssp": (_export_ssp, "export a scenario as an SSP 1.0 package (FMUs inside)"),
-    "crosscheck": (_crosscheck, "FMI cross-check files (_in.csv, _ref.csv, _ref.opt) per FMU"),
-    "gear": (_gear, "pitch curves of a gear pair: CSV, SVG, DXF, Fig 3 PNG, report"),
-    "build": (_build, "build the FMUs (see 'orchestrate build --help')"),
-    "cases": (_cases, "simulate the seed paper's cases with the monolithic reference model "
-                      "(see 'orchestrate cases --help')"),
+    "run": ("orchestrator.cosim.subcommands", "run_main",
+            "co-simulate a scenario: results.csv, results.json, PNG plots"),
+    "reference": ("orchestrator.cosim.subcommands", "reference_main",
+                  "the monolithic reference model of a scenario, as CSV"),
+    "compare": ("orchestrator.cosim.subcommands", "compare_main",
+                "co-simulation against the monolithic reference, per signal"),
+    "convergence": ("orchestrator.cosim.subcommands", "convergence_main",
+                    "error against the reference as the step is halved"),
+    "optimize": ("orchestrator.design.command", "optimize_main",
+                 "integrated design: tune FMU parameters by co-simulation on Dask"),
+    "export-ssp": ("orchestrator.export.ssp", "main",
+                   "export a scenario as an SSP 1.0 package (FMUs inside)"),
+    "crosscheck": ("orchestrator.fmu.crosscheck", "main",
+                   "FMI cross-check files (_in.csv, _ref.csv, _ref.opt) per FMU"),
+    "gear": ("orchestrator.export.gear", "main",
+             "pitch curves of a gear pair: CSV, SVG, DXF, Fig 3 PNG, report"),
+    "build": ("orchestrator.fmu.build", "main", "build the FMUs (see 'orchestrate build --help')"),
+    "cases": ("slewgear.reference", "main",
+              "simulate the seed paper's cases with the monolithic reference model "
+              "(see 'orchestrate cases --help')"),
 }
+"""Subcommand -> (module, function ``f(argv) -> exit code``, one line of help). Each module
+owns its parser; it is imported only when its subcommand runs, so ``orchestrate --help`` and a
+mistyped command do not pay for fmpy, scipy and dask."""
 
 
 def main(argv=None) -> int:
@@ -107,7 +60,7 @@ def main(argv=None) -> int:
         prog="orchestrate",
         description="slewgear: integrated noncircular-gear and regulator design for slewing "
                     "flexible structures, as FMI 2.0 co-simulation components.",
-        epilog="commands:\n" + "\n".join(f"  {k:10s} {v[1]}" for k, v in _COMMANDS.items()),
+        epilog="commands:\n" + "\n".join(f"  {k:10s} {v[2]}" for k, v in _COMMANDS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"slewgear {__version__}")
     parser.add_argument("command", choices=sorted(_COMMANDS), help="what to do")
@@ -116,7 +69,8 @@ def main(argv=None) -> int:
         ns = parser.parse_args(argv[:1] if argv and not argv[0].startswith("-") else argv)
     except SystemExit as exc:
         return int(exc.code or 0)
-    func = _COMMANDS[ns.command][0]
+    module, function, _ = _COMMANDS[ns.command]
+    func = getattr(importlib.import_module(module), function)
     try:
         return func(argv[1:])
     except SystemExit as exc:  # a subcommand's argparse: --help (0) or bad usage (2)
