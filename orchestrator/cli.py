@@ -88,7 +88,10 @@ def entry() -> None:
     """
     import os
 
+    from .files import remove_temp_dirs
+
     code = main()
+    remove_temp_dirs()  # os._exit skips atexit: the FMU and SSP extraction directories
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

@@ -7,9 +7,12 @@ place, so an interrupted write never leaves a file that looks complete.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import math
 import os
+import shutil
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -17,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_write", "atomic_write_bytes", "atomic_write_text", "stage_file", "lock_file",
-           "json_default", "finite_json", "from_finite_json", "sha256_file", "current_umask"]
+           "json_default", "finite_json", "from_finite_json", "sha256_file", "current_umask",
+           "private_temp_dir", "remove_temp_dirs"]
 
 
 def current_umask() -> int:
@@ -55,8 +59,16 @@ def stage_file(target: Path, write: Callable[[Path], object], keep_suffix: bool 
 
 
 def atomic_write(target: Path, write: Callable[[Path], object]) -> Path:
-    """Write ``target`` through :func:`stage_file`, flush it to disk and rename it into place."""
+    """Write ``target`` through :func:`stage_file`, flush it to disk and rename it into place.
+
+    Raises
+    ------
+    IsADirectoryError, FileExistsError
+        If ``target`` exists and is not a regular file (a directory, a device such as
+        ``/dev/full``, a FIFO, a socket): it is never replaced.
+    """
     target = Path(target)
+    _refuse_special(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = stage_file(target, write)
     try:
@@ -67,6 +79,20 @@ def atomic_write(target: Path, write: Callable[[Path], object]) -> Path:
         tmp.unlink(missing_ok=True)
         raise
     return target
+
+
+def _refuse_special(target: Path) -> None:
+    try:
+        mode = os.stat(target).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise FileExistsError(f"{target}: cannot check the target ({exc.strerror})") from None
+    if stat.S_ISDIR(mode):
+        raise IsADirectoryError(f"{target}: expected a file to write but found a directory")
+    if not stat.S_ISREG(mode):
+        raise FileExistsError(f"{target}: expected a regular file or a new name but found a "
+                              f"device, FIFO or socket (never replaced)")
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
@@ -136,3 +162,27 @@ def sha256_file(path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+_TEMP_DIRS: list[Path] = []
+
+
+def private_temp_dir(prefix: str) -> Path:
+    """A new directory only this user can enter (mode 0700), removed when the process ends.
+
+    Created by :func:`tempfile.mkdtemp`, so no other local user can have made it first. The
+    CLI, which leaves with ``os._exit``, removes these with :func:`remove_temp_dirs`; other
+    processes at interpreter exit.
+    """
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    _TEMP_DIRS.append(path)
+    return path
+
+
+def remove_temp_dirs() -> None:
+    """Remove every directory made by :func:`private_temp_dir` (errors ignored)."""
+    while _TEMP_DIRS:
+        shutil.rmtree(_TEMP_DIRS.pop(), ignore_errors=True)
+
+
+atexit.register(remove_temp_dirs)

@@ -194,3 +194,114 @@ def test_libcosim_at_the_advertised_step_ends_within_2_percent(tmp_path, shipped
             scale = abs(ours) if var != "theta[2]" else np.max(np.abs(ref.data["beam.theta[2]"]))
             theirs = last.last_real_values(index["beam"], [theta[var]])[0]
             assert abs(theirs - ours) <= 0.02 * scale, (var, theirs, ours)
+
+
+# -- an .ssp is untrusted input (issue 12: items 4, 5, 7, 8 and malformed files) ---------------
+
+def _rewrite(src, dst, change=None, add=None):
+    """Copy the archive ``src`` to ``dst``, changing the .ssd text and adding members."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd" and change is not None:
+                data = change(data)
+            zout.writestr(item, data)
+        for name, data in (add or {}).items():
+            zout.writestr(name, data)
+    return dst
+
+
+@pytest.fixture
+def exported(tmp_path, jacobi_scenario):
+    ssp = tmp_path / "system.ssp"
+    assert main(["export-ssp", str(jacobi_scenario), str(ssp)]) == 0
+    return ssp
+
+
+def test_each_import_extracts_into_a_new_private_directory(exported):
+    import stat
+
+    from orchestrator.export.ssp import ssp_to_raw
+
+    (_, first), (_, second) = ssp_to_raw(exported), ssp_to_raw(exported)
+    assert first != second  # nothing predictable another user could create first
+    for d in (first, second):
+        assert stat.S_IMODE(d.stat().st_mode) == 0o700
+        assert sorted(p.name for p in (d / "resources").iterdir()) == [
+            "beam_FlexBeam.fmu", "controller_Controller.fmu", "drive_MotorGear.fmu"]
+
+
+@pytest.mark.parametrize("source", ["../../outside.fmu", "/tmp/outside.fmu",
+                                    "resources/missing.fmu"])
+def test_a_component_source_outside_the_archive_is_refused(tmp_path, exported, source,
+                                                           capsys):
+    crafted = _rewrite(exported, tmp_path / "crafted.ssp", lambda d: d.replace(
+        b'source="resources/beam_FlexBeam.fmu"', f'source="{source}"'.encode()))
+    assert main(["run", str(crafted), "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert "component 'beam'" in err and "inside the archive" in err
+    assert "Traceback" not in err
+
+
+def test_members_that_leave_the_archive_or_are_too_large_are_refused(tmp_path, exported,
+                                                                    monkeypatch):
+    import orchestrator.export.ssp as ssp
+
+    escape = _rewrite(exported, tmp_path / "escape.ssp", add={"../evil.txt": b"x"})
+    with pytest.raises(ValueError, match="relative paths inside the archive"):
+        ssp.ssp_to_raw(escape, tmp_path / "w1")
+    monkeypatch.setattr(ssp, "MAX_UNPACKED", 2**18)  # 0.25 MiB: the three FMUs exceed it
+    with pytest.raises(ValueError, match="at most 0.25 MiB unpacked"):
+        ssp.ssp_to_raw(exported, tmp_path / "w2")
+    assert not (tmp_path / "w2").exists()  # refused before anything was extracted
+
+
+@pytest.mark.parametrize("ssd, expected", [
+    (b"<not xml", "well-formed XML"),
+    (b'<?xml version="1.0"?><!DOCTYPE l [<!ENTITY a "aaaaaaaaaa"><!ENTITY b "&a;&a;&a;&a;'
+     b'&a;&a;&a;&a;&a;&a;"><!ENTITY c "&b;&b;&b;&b;&b;&b;&b;&b;&b;&b;"><!ENTITY d "&c;&c;&c;'
+     b'&c;&c;&c;&c;&c;&c;&c;"><!ENTITY e "&d;&d;&d;&d;&d;&d;&d;&d;&d;&d;"><!ENTITY f "&e;&e;'
+     b'&e;&e;&e;&e;&e;&e;&e;&e;"><!ENTITY g "&f;&f;&f;&f;&f;&f;&f;&f;&f;&f;">]><l>&g;</l>',
+     "well-formed XML"),
+    (b'<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/'
+     b'SystemStructureDescription" name="x" version="1.0"/>', "expected an ssd:System"),
+], ids=["garbage", "billion-laughs", "no-system"])
+def test_a_malformed_ssd_is_one_clear_error(tmp_path, exported, ssd, expected, capsys):
+    crafted = _rewrite(exported, tmp_path / "bad.ssp", lambda d: ssd)
+    assert main(["run", str(crafted), "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert expected in err and "Traceback" not in err
+
+
+def test_atomic_writes_never_replace_a_device_or_fifo(tmp_path, jacobi_scenario, capsys):
+    import os
+
+    from orchestrator.files import atomic_write_bytes
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    with pytest.raises(FileExistsError, match="FIFO"):
+        atomic_write_bytes(fifo, b"data")
+    assert main(["export-ssp", str(jacobi_scenario), str(fifo)]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    assert fifo.is_fifo()  # still the FIFO
+    with pytest.raises(FileExistsError):
+        atomic_write_bytes(Path("/dev/null"), b"data")
+
+
+def test_a_run_of_an_ssp_leaves_no_extraction_directory_behind(tmp_path, exported, built_fmus):
+    """Issue 12 item 11: the .ssp's and the FMUs' extraction directories are removed."""
+    import os
+    import subprocess
+    import sys
+
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    env = dict(os.environ, TMPDIR=str(temp),
+               SLEWGEAR_FMU_DIR=str(next(iter(built_fmus.values())).parent))
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(exported),
+                           "--out", str(tmp_path / "out"), "--no-plot"],
+                          capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "out" / "results.csv").is_file()
+    assert not [p.name for p in temp.iterdir() if p.name.startswith("slewgear-")]

@@ -21,19 +21,16 @@ The ``.ssd`` validates against the SSP 1.0 schemas.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import io
 import json
-import shutil
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path, PurePosixPath
 
 from ..cosim.stability import explicit_step_limit, stable_export_step
-from ..errors import CoSimulationError
-from ..files import atomic_write_bytes
+from ..errors import EXIT_USAGE, CoSimulationError
+from ..files import atomic_write_bytes, private_temp_dir
 from ..fmu.description import read_description
 from ..scenario import ScenarioError, load_scenario
 
@@ -192,28 +189,27 @@ def export_ssp(scenario, path: Path, step: ExportedStep | None = None) -> Path:
     return atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def _value(typed: ET.Element):
+def _value(typed: ET.Element, what: str):
     tag = typed.tag.split("}")[1]
     text = typed.get("value")
-    if tag == "Real":
-        return float(text)
-    if tag == "Integer":
-        return int(text)
+    try:
+        if tag == "Real":
+            return float(text)
+        if tag == "Integer":
+            return int(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected {tag} but found {text!r}") from None
     if tag == "Boolean":
         return text == "true"
     return text
 
 
-def _member(workdir: Path, name: str, path: Path) -> str:
-    """Text of archive member ``name``, refusing names that leave the archive."""
+def _member_name(name: str, path: Path) -> None:
+    """Refuse a member name that leaves the archive."""
     pure = PurePosixPath(name)
     if not name or pure.is_absolute() or ".." in pure.parts:
         raise ValueError(f"{path}: the {_SLEWGEAR} annotation names {name!r}, which is not a "
                          f"file inside the archive")
-    try:
-        return (workdir / pure).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read {name} from the archive: {exc}") from None
 
 
 def _json(text: str, what: str) -> dict:
@@ -226,12 +222,43 @@ def _json(text: str, what: str) -> dict:
     return data
 
 
+MAX_UNPACKED = 512 * 2**20
+"""Largest total unpacked size of an SSP's members that ``orchestrate run`` accepts [bytes]."""
+
+
+def _members(z: zipfile.ZipFile, path: Path) -> dict[str, zipfile.ZipInfo]:
+    """The archive's members by name, refused when one would land outside or is too large."""
+    members, total = {}, 0
+    for info in z.infolist():
+        name = info.filename
+        pure = PurePosixPath(name)
+        if (not pure.parts or "\\" in name or pure.is_absolute() or ".." in pure.parts
+                or ":" in pure.parts[0]):
+            raise ValueError(f"{path}: expected archive members with relative paths inside the "
+                             f"archive but found {name!r}")
+        total += info.file_size
+        if total > MAX_UNPACKED:
+            raise ValueError(f"{path}: expected at most {MAX_UNPACKED / 2**20:g} MiB unpacked "
+                             f"but the members declare more (at {name!r})")
+        members[name] = info
+    return members
+
+
+def _read_xml(data: bytes, what: str) -> ET.Element:
+    try:
+        return ET.fromstring(data)
+    except ET.ParseError as exc:  # also entity expansion bombs, which expat refuses
+        raise ValueError(f"{what}: expected well-formed XML but found: {exc}") from None
+
+
 def ssp_to_raw(path: Path, workdir: Path | None = None) -> tuple[dict, Path]:
     """Read an SSP written by :func:`export_ssp` (or any simple SSP 1.0) into scenario JSON data.
 
-    The FMUs are extracted into ``workdir`` (by default a directory in the system's temporary
-    directory named after the archive's SHA-256, reused by later runs of the same file); the
-    returned data refers to them by absolute path.
+    The archive is untrusted input: member names must stay inside it, their declared sizes add
+    up to at most :data:`MAX_UNPACKED`, and each component's ``source`` must be a member. The
+    FMUs are extracted into ``workdir``, by default a new private directory
+    (:func:`~orchestrator.files.private_temp_dir`, mode 0700, removed when the process ends);
+    the returned data refers to them by absolute path.
 
     Returns
     -------
@@ -243,35 +270,65 @@ def ssp_to_raw(path: Path, workdir: Path | None = None) -> tuple[dict, Path]:
     Raises
     ------
     ValueError
-        If the file is not an SSP archive with a ``SystemStructure.ssd``.
+        If the file is not a usable SSP archive; the message says why.
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
-        if workdir is None:
-            digest = hashlib.sha256(data).hexdigest()[:16]
-            workdir = Path(tempfile.gettempdir()) / f"slewgear-ssp-{digest}"
-        workdir = Path(workdir)
-        if not (workdir / "SystemStructure.ssd").exists():
-            partial = Path(tempfile.mkdtemp(prefix="slewgear-ssp-"))
-            with zipfile.ZipFile(path) as z:
-                z.extractall(partial)
-            shutil.rmtree(workdir, ignore_errors=True)
-            partial.replace(workdir)
-    except (zipfile.BadZipFile, OSError) as exc:
+        with zipfile.ZipFile(path) as z:
+            members = _members(z, path)
+            if "SystemStructure.ssd" not in members:
+                raise ValueError(f"{path}: expected SystemStructure.ssd in the archive but "
+                                 f"found none")
+            root = _read_xml(z.read("SystemStructure.ssd"), f"{path}: SystemStructure.ssd")
+            raw, sources, scenario_member = _parse_ssd(root, path)
+            for name, source in sources.items():
+                if source not in members:
+                    raise ValueError(f"{path}: component {name!r}: expected its source to be a "
+                                     f"file inside the archive but found {source!r}")
+            extra = {}
+            if scenario_member is not None:
+                if scenario_member not in members:
+                    raise ValueError(f"{path}: the {_SLEWGEAR} annotation names "
+                                     f"{scenario_member!r}, which is not a file inside the "
+                                     f"archive")
+                extra = _json(z.read(scenario_member).decode("utf-8", "replace"),
+                              f"{path}: {scenario_member}")
+            workdir = Path(workdir) if workdir is not None else private_temp_dir("slewgear-ssp-")
+            for source in dict.fromkeys(sources.values()):
+                z.extract(members[source], workdir)
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
         raise ValueError(f"{path}: expected an SSP (zip) archive but found: {exc}") from None
-    ssd_path = workdir / "SystemStructure.ssd"
-    if not ssd_path.exists():
-        raise ValueError(f"{path}: expected SystemStructure.ssd in the archive but found none")
-    root = ET.parse(ssd_path).getroot()
+    for name, source in sources.items():
+        raw["instances"][name]["fmu"] = str((workdir / source).resolve())
+    if isinstance(extra.get("experiment"), dict) and "step" in extra["experiment"]:
+        raw["experiment"]["step"] = extra["experiment"]["step"]  # our step, our coupling
+    raw["coupling"] = extra.get("coupling", raw["coupling"])
+    for key in ("outputs", "reference", "description", "cases"):
+        if key in extra:
+            raw[key] = extra[key]
+    return raw, workdir
+
+
+def _parse_ssd(root: ET.Element, path: Path) -> tuple[dict, dict, str | None]:
+    """Scenario data of an ``.ssd``, each component's source, and our scenario member."""
     system = root.find(_q("ssd", "System"))
-    instances = {}
+    if system is None:
+        raise ValueError(f"{path}: expected an ssd:System in SystemStructure.ssd but found "
+                         f"none")
+    instances, sources = {}, {}
     for comp in system.iter(_q("ssd", "Component")):
+        name, source = comp.get("name"), comp.get("source")
+        if not name or not source:
+            raise ValueError(f"{path}: expected a name and a source on every ssd:Component")
         params = {}
         for p in comp.iter(_q("ssv", "Parameter")):
-            params[p.get("name")] = _value(list(p)[0])
-        instances[comp.get("name")] = {"fmu": str((workdir / comp.get("source")).resolve()),
-                                       "parameters": params}
+            typed = list(p)
+            if not p.get("name") or not typed:
+                raise ValueError(f"{path}: component {name!r}: expected a named, typed "
+                                 f"ssv:Parameter")
+            params[p.get("name")] = _value(typed[0], f"{path}: {name}.{p.get('name')}")
+        instances[name] = {"fmu": source, "parameters": params}
+        sources[name] = source
     connections = [[f"{c.get('startElement')}.{c.get('startConnector')}",
                     f"{c.get('endElement')}.{c.get('endConnector')}"]
                    for c in system.iter(_q("ssd", "Connection"))]
@@ -279,28 +336,36 @@ def ssp_to_raw(path: Path, workdir: Path | None = None) -> tuple[dict, Path]:
     if exp is None or exp.get("stopTime") is None:
         raise ValueError(f"{path}: expected a DefaultExperiment with a stopTime in "
                          f"SystemStructure.ssd but found none")
-    step, extra = None, {}
-    for note in exp.iter(_q("ssc", "Annotation")):
+    step, scenario_member, legacy = None, None, {}
+    for note in root.iter(_q("ssc", "Annotation")):
         fixed = note.find(f".//{_q('osp', 'FixedStepAlgorithm')}")
         if fixed is not None:
-            step = float(fixed.get("baseStepSize"))
-        if note.get("type") == _SLEWGEAR and note.text and note.text.strip():
-            extra = _json(note.text, f"{path}: the {_SLEWGEAR} annotation")  # before 0.2
-    for note in root.iter(_q("ssc", "Annotation")):
+            step = _number(fixed.get("baseStepSize"), f"{path}: FixedStepAlgorithm baseStepSize")
+        if note.get("type") != _SLEWGEAR:
+            continue
         scen = note.find(_q("slewgear", "Scenario"))
-        if note.get("type") == _SLEWGEAR and scen is not None:
-            extra = _json(_member(workdir, scen.get("source", ""), path), f"{path}: "
-                          f"{scen.get('source')}")
-    if isinstance(extra.get("experiment"), dict) and "step" in extra["experiment"]:
-        step = extra["experiment"]["step"]  # our own step, with our own coupling
+        if scen is not None:
+            scenario_member = scen.get("source", "")
+            _member_name(scenario_member, path)
+        elif note.text and note.text.strip():  # exports before the scenario member
+            legacy = _json(note.text, f"{path}: the {_SLEWGEAR} annotation")
     raw = {"name": root.get("name"), "instances": instances, "connections": connections,
-           "experiment": {"start": float(exp.get("startTime", 0.0)),
-                          "stop": float(exp.get("stopTime")), "step": step},
-           "coupling": extra.get("coupling", {"algorithm": "jacobi"})}
-    for key in ("outputs", "reference", "description", "cases"):
-        if key in extra:
-            raw[key] = extra[key]
-    return raw, workdir
+           "experiment": {"start": _number(exp.get("startTime", 0.0), f"{path}: startTime"),
+                          "stop": _number(exp.get("stopTime"), f"{path}: stopTime"),
+                          "step": step},
+           "coupling": {"algorithm": "jacobi"}}
+    raw.update({k: v for k, v in legacy.items() if k in ("outputs", "reference",
+                                                          "description", "cases")})
+    if "coupling" in legacy:
+        raw["coupling"] = legacy["coupling"]
+    return raw, sources, scenario_member
+
+
+def _number(text, what: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}: expected a number but found {text!r}") from None
 
 
 def main(argv=None) -> int:
@@ -320,14 +385,21 @@ def main(argv=None) -> int:
                    help="safety factor between the explicit stability limit and the "
                         "advertised step (default 2)")
     args = p.parse_args(argv)
-
+    if not (args.margin >= 1.0):
+        print(f"orchestrate export-ssp: --margin: expected a number >= 1 but found "
+              f"{args.margin}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
         print(exc, file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     step = exported_step(scenario, args.margin)
-    export_ssp(scenario, args.out, step)
+    try:
+        export_ssp(scenario, args.out, step)
+    except OSError as exc:  # a target that is a directory, a device, unwritable
+        print(f"orchestrate export-ssp: {args.out}: cannot write: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     print(f"wrote {args.out} ({len(scenario.instances)} components, "
           f"{len(scenario.connections)} connections); {step.note}")
     return 0

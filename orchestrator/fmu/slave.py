@@ -25,7 +25,7 @@ from fmpy.fmi2 import (
 )
 
 from ..errors import CoSimulationError, FMIStatusError, FmuDescriptionError
-from ..files import sha256_file
+from ..files import private_temp_dir, sha256_file
 from .description import VariableInfo, read_description
 
 __all__ = ["FmuUnit", "InstancePool", "Slave"]
@@ -55,7 +55,9 @@ class FmuUnit:
             self.description = read_description(self.path)
         except FmuDescriptionError as exc:
             raise CoSimulationError(str(exc)) from None
-        self.unzipdir = extract(str(self.path))
+        # a private directory of our own, removed when the process ends
+        self.unzipdir = extract(str(self.path),
+                                unzipdir=str(private_temp_dir("slewgear-fmu-")))
         self.sha256 = sha256_file(self.path)
         self.variables = self.description.variables
         self.dependencies = self.description.dependencies
