@@ -529,3 +529,33 @@ def test_documented_examples_are_valid(tmp_path, resolver):
     for case in full.cases.values():
         full.with_parameters(case)
     assert minimal.coupling.algorithm == "jacobi" and minimal.outputs[0] == "beam.theta"
+
+
+@pytest.mark.parametrize("c2", [0.0, -1.0, 1e308])
+def test_an_impossible_gear_is_refused_by_the_loader_and_nothing_is_written(
+        tmp_path, resolver, built_fmus, monkeypatch, capsys, c2):
+    """Issue 12 item 3: the drive's physics refuses the ratio before any run starts."""
+    import orchestrator.fmu.build
+    from orchestrator.cli import main
+
+    raw = json.loads((ROOT / "scenarios" / "single_beam_general.json").read_text())
+    raw["instances"]["drive"]["parameters"]["c2"] = c2
+    raw["output_dir"] = str(tmp_path / "out")
+    path = write(tmp_path, raw)
+    err = problems_of(path, resolver)
+    assert [p.path for p in err.problems] == ["$.instances.drive.parameters"]
+    assert "invalid for MotorGear" in err.problems[0].message
+    assert "c1, c2: expected" in err.problems[0].message
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    assert main(["run", str(path)]) == 2
+    assert "invalid for MotorGear" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_impossible_gear_in_a_case_is_refused(tmp_path, resolver):
+    raw = json.loads((ROOT / "scenarios" / "single_beam_general.json").read_text())
+    raw["cases"] = {"bad": {"drive.c2": -1.0}, "good": {"drive.c2": 1.9}}
+    err = problems_of(write(tmp_path, raw), resolver)
+    assert [p.path for p in err.problems] == ["$.cases.bad"]
+    assert "positive gear ratio" in err.problems[0].message

@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from slewgear.components import COMPONENTS
+from slewgear.params import ParameterError
+
 from ..errors import FmuDescriptionError
 from ..fmu.description import read_description
 from .messages import JsonPath, did_you_mean, format_path, number_text
@@ -54,6 +57,7 @@ class ScenarioChecker:
         self.fmus = {}      # instance -> (Path, builtin or None)
         self.models = {}    # instance -> FmuDescription
         self.params = {}    # instance -> converted parameters
+        self.refused = set()  # instances whose parameters have problems
         self.cases = {}
         self.connections = []
         self.outputs = None
@@ -98,7 +102,7 @@ class ScenarioChecker:
             if not isinstance(params, dict) or not self.ok(path + ("parameters",)):
                 continue
             model = self.models.get(name)
-            converted = {}
+            converted, bad = {}, False
             for var, value in params.items():
                 if model is None:
                     continue
@@ -107,7 +111,32 @@ class ScenarioChecker:
                     converted[var], msg = convert_value(v, value)
                 if msg:
                     self.add(path + ("parameters", var), msg)
+                    bad = True
             self.params[name] = converted
+            if bad:
+                self.refused.add(name)
+            else:
+                self.check_physics(name, converted, path + ("parameters",))
+
+    def check_physics(self, name, params, path) -> None:
+        """A built-in instance's parameters as its component sees them (an impossible gear).
+
+        The FMU would refuse them at ``fmi2ExitInitializationMode``; the loader refuses them
+        first, so a run never starts (nor writes) with them.
+        """
+        builtin = self.fmus.get(name, (None, None))[1]
+        if builtin is None or not self.use_fmus or name in self.refused:
+            return
+        component = COMPONENTS[builtin]()
+        try:
+            for var, value in params.items():
+                component.set(var, value)
+            component.initialize(0.0)
+        except ParameterError as exc:
+            where = path + (exc.name,) if exc.name in params else path
+            self.add(where, f"invalid for {builtin}: {exc}")
+            if path[0] == "instances":
+                self.refused.add(name)  # its cases would only repeat the problem
 
     def resolve(self, name, fmu, path):
         """Find the FMU of instance ``name`` (a file or a built-in model) and read it."""
@@ -268,13 +297,21 @@ class ScenarioChecker:
             return
         for cname, overrides in cases.items():
             converted = {}
+            bad = False
             for key, value in overrides.items():
                 result = check_assignment(key, value, self.names, self.models)
                 if isinstance(result, str):
                     self.add(("cases", cname, key), result)
+                    bad = True
                 else:
                     converted[key] = result[2]
             self.cases[cname] = converted
+            if not bad:
+                for inst in dict.fromkeys(k.partition(".")[0] for k in converted):
+                    merged = dict(self.params.get(inst, {}))
+                    merged.update({k.partition(".")[2]: v for k, v in converted.items()
+                                   if k.partition(".")[0] == inst})
+                    self.check_physics(inst, merged, ("cases", cname))
 
     def check_reference(self):
         """The reference roles name instances of the right models, one drive per joint."""
