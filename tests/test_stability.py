@@ -87,3 +87,18 @@ def test_limit_of_the_ideal_drive_matches_the_documented_stiffness(scenario_of):
     lim = explicit_step_limit(scenario_of("single_beam_general"))
     assert 4.0e-4 < lim.limits["gauss-seidel"] < 5.5e-4
     assert lim.limits["jacobi"] < lim.limits["gauss-seidel"]  # Jacobi adds a step of delay
+
+
+@pytest.mark.parametrize("step, warned", [(1e-3, True), (1e-4, False)])
+def test_run_warns_before_it_starts_when_the_explicit_step_is_unstable(
+        scenario_of, tmp_path, capsys, step, warned):
+    """Issue 12 item 18: Gauss-Seidel at 1 ms on the ideal drive (limit ~0.46 ms)."""
+    from orchestrator.cli import main
+
+    sc = scenario_of("single_beam_circular", coupling={"algorithm": "gauss-seidel"},
+                     experiment={"start": 0.0, "stop": 0.01, "step": step})
+    assert main(["run", str(sc.source), "--no-plot", "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert ("above this loop's explicit stability limit" in err) is warned
+    if warned:
+        assert "use a step below 0.2 ms or 'implicit' coupling" in err

@@ -29,10 +29,12 @@ from slewgear.assembly import closed_loop_from_components
 from slewgear.components import Component
 from slewgear.reference import simulate
 
+from ..errors import CoSimulationError
 from .comparison import component_for
 from .master import Master
 
-__all__ = ["StepLimit", "explicit_step_limit", "stable_export_step", "spectral_radius"]
+__all__ = ["StepLimit", "explicit_step_limit", "explicit_step_warning", "stable_export_step",
+           "spectral_radius"]
 
 ALGORITHMS = ("jacobi", "gauss-seidel")
 
@@ -247,3 +249,26 @@ def stable_export_step(limit: float, span: float, margin: float = 2.0) -> float:
             if h <= target and abs(span / h - round(span / h)) < 1e-9 * span / h:
                 return h
     return target
+
+
+def explicit_step_warning(scenario) -> str:
+    """A warning when the scenario's explicit coupling step is above its stability limit.
+
+    Checked for ``jacobi`` and ``gauss-seidel`` at a fixed step, on built-in FMUs only, with
+    the map linearised at the initial point (about a second); "" when the step is stable, the
+    coupling is implicit or adaptive, or the limit cannot be computed.
+    """
+    c = scenario.coupling
+    if c.algorithm not in ALGORITHMS or c.adaptive:
+        return ""
+    try:
+        limit = explicit_step_limit(scenario, algorithms=[c.algorithm], n_points=1).limit
+    except (CoSimulationError, ValueError, ArithmeticError, np.linalg.LinAlgError):
+        return ""
+    if c.step <= limit:
+        return ""
+    return (f"{c.algorithm} coupling at a step of {c.step * 1e3:.4g} ms is above this "
+            f"loop's explicit stability limit of about {limit * 1e3:.3g} ms (the sampled loop "
+            f"linearised at the start), so the run will likely diverge: use a step below "
+            f"{stable_export_step(limit, scenario.stop - scenario.start) * 1e3:.4g} ms or "
+            f"'implicit' coupling")

@@ -22,6 +22,7 @@ from .comparison import reference_for, run_and_compare, worst
 from .master import Master
 from .plots import plot_results
 from .results import write_csv, write_results
+from .stability import explicit_step_warning
 
 __all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
 
@@ -120,6 +121,10 @@ def run_main(argv=None) -> int:
         except CoSimulationError as exc:
             print(f"{args.scenario}: {exc}", file=sys.stderr)
             return 2
+        warning = explicit_step_warning(sc)
+        if warning:
+            print(f"warning: {args.scenario}{f' [{case}]' if case else ''}: {warning}",
+                  file=sys.stderr)
         update, bar = _progress(args.progress, sc.n_steps, case or sc.name)
         result = master.run(progress=update)
         if bar is not None:
@@ -141,7 +146,6 @@ def run_main(argv=None) -> int:
                 return 130
             status = 1
     if not args.no_plot and runs:
-
         for path in plot_results(out, runs, scenario):
             print(f"plot {path}")
     return status
