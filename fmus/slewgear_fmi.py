@@ -17,10 +17,12 @@ keeps the FMI state machine safe:
   the process), so an impossible parameter set is logged with status fmi2Error at
   ``exitInitializationMode`` and every later ``doStep`` is refused with fmi2Discard and the same
   message;
-* FMU state is the component's full state (numpy arrays included), pickled for serialisation.
+* FMU state is the component's full state; serialised as versioned JSON (never pickle: a
+  state from outside is untrusted input and must not run code), at most 1 MiB, checked
+  against the component's variables before it is restored.
 """
 
-import pickle
+import json
 import traceback
 
 from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -126,14 +128,43 @@ class ComponentSlave(Fmi2Slave):
                 "start_time": self._start_time}
 
     def _set_fmu_state(self, state):
+        if not state.get("checked", True):  # deserialised: check it against this model once
+            self.model.check_state(state["model"])
+            state["checked"] = True
         self.model.set_state(state["model"])
         self._failure = state["failure"]
         self._start_time = state["start_time"]
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return pickle.dumps(state, protocol=4)
+        model = dict(state["model"], x=[float(v) for v in state["model"]["x"]])
+        return json.dumps({"format": _STATE_FORMAT, "version": _STATE_VERSION, "model": model,
+                           "failure": state["failure"],
+                           "start_time": state["start_time"]}).encode("utf-8")
 
     @staticmethod
     def _fmu_state_from_bytes(data):
-        return pickle.loads(bytes(data))
+        data = bytes(data)
+        if len(data) > _STATE_MAX_BYTES:
+            raise ValueError(f"FMU state: expected at most {_STATE_MAX_BYTES} bytes but found "
+                             f"{len(data)}")
+        try:
+            doc = json.loads(data.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError):
+            raise ValueError("FMU state: expected a serialised slewgear FMU state (JSON) but "
+                             "found other bytes") from None
+        if (not isinstance(doc, dict) or doc.get("format") != _STATE_FORMAT
+                or doc.get("version") != _STATE_VERSION):
+            raise ValueError(f"FMU state: expected format {_STATE_FORMAT} version "
+                             f"{_STATE_VERSION}")
+        failure, start = doc.get("failure"), doc.get("start_time")
+        if not (failure is None or isinstance(failure, str)) or not isinstance(start,
+                                                                                (int, float)):
+            raise ValueError("FMU state: expected failure (text or null) and start_time")
+        return {"model": doc.get("model"), "failure": failure, "start_time": float(start),
+                "checked": False}
+
+
+_STATE_FORMAT = "slewgear-fmu-state"
+_STATE_VERSION = 1
+_STATE_MAX_BYTES = 2**20

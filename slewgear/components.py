@@ -209,6 +209,35 @@ class Component:
             self._built_with = self._parameter_values()
         self._dirty = True
 
+    def check_state(self, state) -> None:
+        """Refuse a state that is not one of this component's (wrong keys, types, sizes).
+
+        Raises
+        ------
+        ValueError
+            Saying what is wrong.
+        """
+        if not isinstance(state, dict) or set(state) != {"values", "x", "time", "initialized"}:
+            raise ValueError(f"{self.model_name}: expected a state with values, x, time and "
+                             f"initialized")
+        values = state["values"]
+        if not isinstance(values, dict) or set(values) != set(self._by_name):
+            raise ValueError(f"{self.model_name}: expected a state holding every variable of "
+                             f"{self.model_name} and no other")
+        for name, value in values.items():
+            want = int if self._by_name[name].type == "Integer" else (int, float)
+            if isinstance(value, bool) or not isinstance(value, want):
+                raise ValueError(f"{self.model_name}: state variable {name}: expected a number "
+                                 f"but found {type(value).__name__}")
+        x = state["x"]
+        if not (isinstance(x, list) and len(x) <= 10_000
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in x)):
+            raise ValueError(f"{self.model_name}: state x: expected a list of numbers")
+        if not isinstance(state["time"], (int, float)) or not isinstance(state["initialized"],
+                                                                          bool):
+            raise ValueError(f"{self.model_name}: state time and initialized: expected a "
+                             f"number and true or false")
+
     def _parameter_values(self) -> tuple:
         return tuple(self.values[p.name] for p in self.ports if p.causality == "parameter")
 

@@ -361,3 +361,61 @@ def test_concurrent_first_use_builds_each_fmu_once_and_whole(tmp_path):
     names = zipfile.ZipFile(tmp_path / "Controller.fmu").namelist()
     assert "binaries/linux64/Controller.so" in names and "modelDescription.xml" in names
     assert not list(tmp_path.glob("*.part"))
+
+
+_PICKLE_HOST = textwrap.dedent("""
+    import json, pickle, sys
+    sys.path.insert(0, sys.argv[2])
+    from tests_fmi_host import Slave
+
+    class Payload:  # would create the marker file if unpickled
+        def __reduce__(self):
+            return (open, (sys.argv[3], "w"))
+
+    results = {}
+    for label, blob in (("pickle", pickle.dumps(Payload())), ("garbage", b"\\x00" * 64),
+                        ("wrong-format", json.dumps({"format": "x"}).encode()),
+                        ("huge", b" " * (2**20 + 1))):
+        s = Slave(sys.argv[1], label)  # a fresh instance each: nothing may follow fmi2Fatal
+        s.initialize()
+        try:
+            s.fmu.deSerializeFMUstate(blob)
+            results[label] = "accepted"
+        except Exception as exc:  # fmpy raises on a status worse than warning
+            results[label] = type(exc).__name__
+    print(json.dumps(results), flush=True)
+    import os
+    os._exit(0)
+""")
+
+
+def test_a_crafted_fmu_state_is_refused_and_runs_no_code(built_fmus, tmp_path):
+    """Issue 12 item 6: fmi2DeSerializeFMUstate never unpickles what it is given."""
+    import shutil
+    import sys
+
+    host = tmp_path / "host"
+    host.mkdir()
+    shutil.copy(Path(__file__).with_name("fmi_host.py"), host / "tests_fmi_host.py")
+    marker = tmp_path / "pwned"
+    proc = subprocess.run([sys.executable, "-c", _PICKLE_HOST, str(built_fmus["FlexBeam"]),
+                           str(host), str(marker)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(results.values()) != {"accepted"} and "accepted" not in results.values(), results
+    assert not marker.exists()
+
+
+def test_a_state_of_another_model_is_refused_when_restored(built_fmus):
+    """A well-formed state whose variables are not this model's: refused, not restored."""
+    from tests.fmi_host import Slave
+
+    beam = Slave(built_fmus["FlexBeam"], "beam")
+    beam.initialize()
+    blob = beam.fmu.serializeFMUstate(beam.fmu.getFMUstate())
+    other = Slave(built_fmus["MotorGear"], "drive")
+    other.initialize()
+    state = other.fmu.deSerializeFMUstate(blob)  # well-formed: accepted as bytes
+    with pytest.raises(Exception):  # noqa: B017 - fmpy raises a bare Exception on the status
+        other.fmu.setFMUstate(state)
+    beam.close()
