@@ -335,6 +335,8 @@ class MotorGearComponent(Component):
 
 _DEFAULT_BEAM = BeamParams()  # the beam defaults (Table 1)
 _MAX_STEP_DOC = "largest internal RK4 substep"
+MIN_SUBSTEP = 1e-9
+"""Smallest admissible ``max_step`` of the beams [s]: 1 ns, a billion substeps per second."""
 
 
 def _beam_params(v, n_modes, stations):
@@ -351,7 +353,7 @@ def _beam_property_ports():
         _par("h", "m", "half thickness (strain gauges)", _DEFAULT_BEAM.half_thickness, lo=0.0),
         _par("hub_inertia", "kg.m2", "rigid hub inertia at each joint",
              _DEFAULT_BEAM.hub_inertia, lo=0.0),
-        _par("max_step", "s", _MAX_STEP_DOC, 1e-3, lo=0.0),
+        _par("max_step", "s", _MAX_STEP_DOC, 1e-3, lo=MIN_SUBSTEP),
     )
 
 
@@ -369,6 +371,9 @@ class _BeamBase(Component):
 
     def _check_common(self):
         self._positive("L", "EI", "rho", "h", "max_step")
+        if self.values["max_step"] < MIN_SUBSTEP:  # 1e-300 s would never finish a step
+            raise ParameterError("max_step", f"a substep >= {MIN_SUBSTEP:g} s",
+                                 self.values["max_step"])
         hub = self.values["hub_inertia"]
         if not (np.isfinite(hub) and hub >= 0):
             raise ParameterError("hub_inertia", "a finite value >= 0", hub)

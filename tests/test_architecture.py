@@ -12,10 +12,11 @@ PACKAGE = ROOT / "orchestrator"
 ALLOWED = {
     "errors": set(),
     "files": set(),
+    "stopping": {"errors"},
     "fmu": {"errors", "files"},
     "scenario": {"fmu", "errors", "files"},
-    "cosim": {"fmu", "scenario", "errors", "files", "export"},
-    "design": {"cosim", "fmu", "scenario", "errors", "files"},
+    "cosim": {"fmu", "scenario", "errors", "files", "stopping", "export"},
+    "design": {"cosim", "fmu", "scenario", "errors", "files", "stopping"},
     "export": {"cosim", "fmu", "scenario", "errors", "files"},
 }
 

@@ -355,3 +355,32 @@ def test_unknown_case_is_a_usage_error_for_every_command(tmp_path, command, caps
     err = capsys.readouterr().err
     assert "--case" in err and "'nope'" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_stops_run_cleanly_with_partial_results(tmp_path, built_fmus, signame, code):
+    """Issue 12 item 15: Ctrl-C and SIGTERM stop between steps, write the partial results
+    marked incomplete, and exit 130 / 143 (not 1 with a fatal FMU error)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from orchestrator.cosim.results import read_csv
+
+    out = tmp_path / "out"
+    env = dict(os.environ, SLEWGEAR_FMU_DIR=str(next(iter(built_fmus.values())).parent))
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run",
+                             str(ROOT / "scenarios" / "single_beam_general.json"), "--out",
+                             str(out), "--no-plot"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(6.0)  # past loading and initialisation, well before the 8 s end (~30 s)
+    proc.send_signal(getattr(signal, signame))
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    assert "fatal" not in err.lower() and "Traceback" not in err
+    meta = json.loads((out / "results.json").read_text())
+    t, data = read_csv(out / "results.csv")
+    assert meta["status"] == "incomplete" and 0 < t[-1] < 8.0
+    assert meta["stats"]["steps"] == t.size - 1

@@ -559,3 +559,43 @@ def test_an_impossible_gear_in_a_case_is_refused(tmp_path, resolver):
     err = problems_of(write(tmp_path, raw), resolver)
     assert [p.path for p in err.problems] == ["$.cases.bad"]
     assert "positive gear ratio" in err.problems[0].message
+
+
+@pytest.mark.parametrize("changes, where, expected", [
+    ({"stop": 1e6, "step": 1e-4}, "$.experiment.step", "expected at most 1e+08 communication"),
+    ({"stop": 8.0, "step": 5e-324}, "$.experiment.step", "expected at most 1e+08 communication"),
+    ({"stop": 1e308, "step": 1e-3}, "$.experiment.step", "expected at most 1e+08 communication"),
+], ids=["1e10-steps", "denormal-step", "huge-stop"])
+def test_absurd_step_counts_are_refused_up_front(tmp_path, resolver, changes, where, expected):
+    """Issue 12 items 13 and 14: no run of 1e10 steps starts, and no traceback."""
+    raw = json.loads((ROOT / "scenarios" / "single_beam_circular.json").read_text())
+    raw["experiment"].update(changes)
+    err = problems_of(write(tmp_path, raw), resolver)
+    found = {p.path: p.message for p in err.problems}
+    assert where in found and expected in found[where]
+
+
+def test_a_beam_substep_that_never_finishes_is_refused(tmp_path, resolver):
+    raw = json.loads((ROOT / "scenarios" / "single_beam_circular.json").read_text())
+    raw["instances"]["beam"]["parameters"]["max_step"] = 1e-300
+    err = problems_of(write(tmp_path, raw), resolver)
+    assert [p.path for p in err.problems] == ["$.instances.beam.parameters.max_step"]
+    assert ">= 1e-09" in err.problems[0].message
+
+
+@pytest.mark.parametrize("target", ["file", "/dev/null", "/proc/self"])
+def test_run_checks_the_output_location_before_simulating(tmp_path, built_fmus, monkeypatch,
+                                                          capsys, target):
+    """Issue 12 item 12: one line and exit 2 at once, not a FileExistsError after the run."""
+    import orchestrator.fmu.build
+    from orchestrator.cli import main
+
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    out = tmp_path / "results.txt" if target == "file" else Path(target)
+    if target == "file":
+        out.write_text("not a directory")
+    assert main(["run", str(ROOT / "scenarios" / "single_beam_circular.json"), "--out",
+                 str(out), "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}" in err and "expected a directory" in err and "Traceback" not in err

@@ -192,13 +192,17 @@ class Master:
             else:
                 self.pool.release(s)
 
-    def run(self, progress=None) -> CoSimResult:
+    def run(self, progress=None, should_stop=None) -> CoSimResult:
         """Run the scenario from start to stop.
 
         Parameters
         ----------
         progress : callable, optional
             ``progress(k, n)`` after each communication step (e.g. a tqdm update).
+        should_stop : callable, optional
+            Asked after each communication step; when it returns True the run ends there,
+            incomplete, its ``error`` a :class:`KeyboardInterrupt` (a
+            :class:`~orchestrator.stopping.StopRequest`).
 
         Returns
         -------
@@ -223,6 +227,8 @@ class Master:
                 rows.append(self.record())
                 if progress is not None:
                     progress(k + 1, n)
+                if should_stop is not None and should_stop() and k + 1 < n:
+                    raise KeyboardInterrupt
         except (CoSimulationError, np.linalg.LinAlgError) as exc:
             status, error = "incomplete", exc
             message = str(exc)

@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import CoSimulationError
+from ..errors import EXIT_INTERRUPTED, CoSimulationError
 from ..export.ssp import ssp_to_raw
 from ..files import atomic_write_text
 from ..scenario import ScenarioError, load_scenario, parse_scenario
+from ..stopping import StopRequest
 from .comparison import reference_for, run_and_compare, worst
 from .master import Master
 from .plots import plot_results
@@ -60,7 +62,27 @@ def _start(parser: argparse.ArgumentParser, argv):
               f"{args.case!r}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out is not None else scenario.output_dir
+    problem = _unusable_output_dir(out)
+    if problem:  # before anything is simulated
+        print(f"{args.scenario}: --out {out}: {problem}", file=sys.stderr)
+        return 2
     return args, scenario, out
+
+
+def _unusable_output_dir(out: Path) -> str:
+    """Why ``out`` cannot hold results ("" if it can: a directory, or creatable)."""
+    if out.exists():
+        if not out.is_dir():
+            return "expected a directory (existing or to create) but found a file"
+        if not os.access(out, os.W_OK | os.X_OK):
+            return "expected a directory we can write in but found one we cannot"
+        if out.resolve().is_relative_to("/proc") or out.resolve().is_relative_to("/sys"):
+            return "expected a directory for results but found a kernel file system"
+        return ""
+    parent = next((p for p in out.absolute().parents if p.exists()), None)
+    if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        return f"expected a directory to create but cannot create it in {parent}"
+    return ""
 
 
 def _cases(scenario, only: str | None):
@@ -114,6 +136,16 @@ def run_main(argv=None) -> int:
         return started
     args, scenario, out = started
 
+    stop = StopRequest("after the step in flight", "orchestrate run")
+    stop.install()
+    try:
+        return _run_cases(args, scenario, out, stop)
+    finally:
+        stop.restore()
+
+
+def _run_cases(args, scenario, out: Path, stop) -> int:
+    """Run each case (or the scenario) and write its results; the exit code."""
     runs, status = {}, 0
     for case, sc in _cases(scenario, args.case):
         try:
@@ -126,7 +158,7 @@ def run_main(argv=None) -> int:
             print(f"warning: {args.scenario}{f' [{case}]' if case else ''}: {warning}",
                   file=sys.stderr)
         update, bar = _progress(args.progress, sc.n_steps, case or sc.name)
-        result = master.run(progress=update)
+        result = master.run(progress=update, should_stop=stop)
         if bar is not None:
             bar.close()
         target = out / case if case else out
@@ -143,7 +175,7 @@ def run_main(argv=None) -> int:
             print(f"error: {label}: {result.message}; results up to t = {reached} "
                   f"written to {paths['csv']} and marked incomplete", file=sys.stderr)
             if isinstance(result.error, KeyboardInterrupt):
-                return 130
+                return stop.exit_code if stop() else EXIT_INTERRUPTED
             status = 1
     if not args.no_plot and runs:
         for path in plot_results(out, runs, scenario):

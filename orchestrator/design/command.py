@@ -12,7 +12,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import signal
 import sys
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from ..errors import (
 )
 from ..files import atomic_write_text
 from ..scenario import ScenarioError, load_scenario
+from ..stopping import StopRequest
 from . import optimizer
 from .evaluation_log import EvaluationLog
 from .problem import design_problem, resolved_raw
@@ -110,40 +110,6 @@ def _fingerprint_mismatch(out: Path, problem) -> str | None:
 def _write_fingerprint(out: Path, problem) -> None:
 
     atomic_write_text(out / "problem.json", json.dumps(_fingerprint(problem), indent=2) + "\n")
-
-
-class _StopRequest:
-    """Ctrl-C and SIGTERM ask the optimiser to stop after the evaluations in flight.
-
-    Raising KeyboardInterrupt at once could land inside an FMU's Python code, which would
-    turn it into a failed step and log a valid design as failed; instead the handler sets a
-    flag that the evaluator checks between evaluations. A second signal stops at once.
-    """
-
-    def __init__(self):
-        self.requested = False
-        self.previous = {}
-
-    def __call__(self) -> bool:
-        return self.requested
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        print("\norchestrate optimize: stopping after the evaluation(s) in flight (again to "
-              "stop now)", file=sys.stderr)
-
-    def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self.previous[sig] = signal.signal(sig, self._handler)
-            except ValueError:  # not the main thread: leave the signals alone
-                return
-
-    def restore(self) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
 
 
 def _failed_case(exc) -> dict:
@@ -288,7 +254,7 @@ def optimize_main(argv=None) -> int:
     """Run ``orchestrate optimize``; see ``--help``."""
     args = _parser().parse_args(argv)
     client = log = log_path = None
-    stop = _StopRequest()
+    stop = StopRequest("after the evaluation(s) in flight", "orchestrate optimize")
     try:
         problem = _problem_from(args)
         out, log_path = _output_of(args, problem)

@@ -1,6 +1,6 @@
 """Keep the port tables of ``docs/fmus.md`` in step with the component tables.
 
-``python -m orchestrator.fmu_docs`` rewrites every ``<!-- ports:Model -->`` ...
+``python -m orchestrator.fmu.port_docs`` rewrites every ``<!-- ports:Model -->`` ...
 ``<!-- /ports -->`` section from :func:`slewgear.components.ports_markdown`.
 """
 

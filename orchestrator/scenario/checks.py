@@ -15,6 +15,7 @@ from .model import (
     DEFAULT_OUTPUTS,
     DEFAULT_START,
     DRIVE_MODEL,
+    MAX_STEPS,
     N_JOINTS,
     REFERENCE_MODELS,
     STEP_TOLERANCE,
@@ -223,6 +224,11 @@ class ScenarioChecker:
         if span <= 0:
             self.add(("experiment", "stop"),
                      f"expected stop > start = {number_text(start)} but found {number_text(stop)}")
+        elif not (span / step <= MAX_STEPS):  # also inf: stop = 1e308, step = 5e-324
+            self.add(("experiment", "step"),
+                     f"expected at most {MAX_STEPS:.0e} communication steps but found "
+                     f"{span / step:.3g} (stop - start = {number_text(span)} s, step "
+                     f"{number_text(step)} s)")
         else:
             n = round(span / step)
             if n < 1 or abs(n * step - span) > STEP_TOLERANCE * span:

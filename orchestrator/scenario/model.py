@@ -16,7 +16,7 @@ from .variables import check_assignment
 
 __all__ = ["Instance", "Connection", "Coupling", "Scenario", "builtin_models",
            "DEFAULT_START", "DEFAULT_INIT_SWEEPS", "DEFAULT_IMPLICIT", "DEFAULT_OUTPUTS",
-           "STEP_TOLERANCE", "N_JOINTS", "REFERENCE_MODELS", "DRIVE_MODEL"]
+           "STEP_TOLERANCE", "MAX_STEPS", "N_JOINTS", "REFERENCE_MODELS", "DRIVE_MODEL"]
 
 DEFAULT_START = 0.0
 """Default ``experiment.start`` [s]."""
@@ -30,6 +30,9 @@ DEFAULT_IMPLICIT = {"max_iterations": 20, "tolerance": 1e-9, "method": "newton",
 
 DEFAULT_OUTPUTS = "all"
 """Default ``outputs``: every output of every instance."""
+
+MAX_STEPS = 10**8
+"""Most communication steps a scenario may ask for (about three hours of our master)."""
 
 STEP_TOLERANCE = 1e-9
 """Relative tolerance of "the step divides the span": ``|n step - span| <= 1e-9 span``."""
