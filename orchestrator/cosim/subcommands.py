@@ -1,8 +1,13 @@
 """``orchestrate run``, ``orchestrate reference`` and ``orchestrate compare``.
 
 Each has its own small parser and returns an exit code: 0 success, 1 a run that failed or did
-not finish (partial results are written and marked incomplete), 2 bad input (one message per
-problem, nothing written).
+not finish (partial results are written and marked incomplete) or a file that could not be
+written (a full disk: one message, no traceback), 2 bad input (one message per problem,
+nothing written) or an output directory another process is writing.
+
+``run`` and ``reference`` hold an exclusive lock on DIR while they run
+(:func:`~orchestrator.cosim.results.lock_output_dir`): a second one into the same ``--out`` is
+refused at once with exit 2, before it simulates anything, rather than made to wait.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import EXIT_INTERRUPTED, CoSimulationError
+from ..errors import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, CoSimulationError
 from ..export.ssp import ssp_to_raw
 from ..files import atomic_write_text
 from ..scenario import ScenarioError, load_scenario, parse_scenario
@@ -23,7 +28,7 @@ from ..stopping import StopRequest
 from .comparison import reference_for, run_and_compare, worst
 from .master import Master
 from .plots import plot_results
-from .results import write_csv, write_results
+from .results import lock_output_dir, write_csv, write_results
 from .stability import explicit_step_warning
 
 __all__ = ["run_main", "reference_main", "compare_main", "convergence_main"]
@@ -85,6 +90,41 @@ def _unusable_output_dir(out: Path) -> str:
     return ""
 
 
+def _locked(command: str, out: Path):
+    """``(lock, created)`` on ``out`` for this command, or the exit code 2 (already printed).
+
+    ``created`` is True when ``out`` did not exist before (see :func:`_unlock`).
+    """
+    created = not out.exists()
+    try:
+        return lock_output_dir(out), created
+    except BlockingIOError as exc:
+        print(f"{command}: --out {out}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"{command}: --out {out}: cannot create or lock the directory "
+              f"({exc.strerror or exc})", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _unlock(lock, out: Path, created: bool, code: int) -> int:
+    """Release the lock; a directory this command created and left empty goes again."""
+    lock.release()
+    if created and code == EXIT_USAGE:
+        try:
+            out.rmdir()
+        except OSError:
+            pass
+    return code
+
+
+def _write_failed(label: str, exc: OSError) -> int:
+    """One line for a file that could not be written (a full disk, a lost mount); exit 1."""
+    where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+    print(f"error: {label}: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
+    return EXIT_FAILURE
+
+
 def _cases(scenario, only: str | None):
     """``[(case name or None, scenario with the case's overrides)]``."""
     if not scenario.cases:
@@ -136,12 +176,19 @@ def run_main(argv=None) -> int:
         return started
     args, scenario, out = started
 
+    locked = _locked("orchestrate run", out)
+    if isinstance(locked, int):
+        return locked
+    lock, created = locked
     stop = StopRequest("after the step in flight", "orchestrate run")
     stop.install()
+    code = EXIT_FAILURE
     try:
-        return _run_cases(args, scenario, out, stop)
+        code = _run_cases(args, scenario, out, stop)
     finally:
         stop.restore()
+        _unlock(lock, out, created, code)
+    return code
 
 
 def _run_cases(args, scenario, out: Path, stop) -> int:
@@ -162,10 +209,13 @@ def _run_cases(args, scenario, out: Path, stop) -> int:
         if bar is not None:
             bar.close()
         target = out / case if case else out
-        paths = write_results(target, result, sc, result.units, _fmu_hashes(master),
-                              {"case": case})
-        runs[case or sc.name] = (result.t, result.data)
         label = f"{sc.name}" + (f" [{case}]" if case else "")
+        try:
+            paths = write_results(target, result, sc, result.units, _fmu_hashes(master),
+                                  {"case": case})
+        except OSError as exc:  # results.json is not there: the directory reads incomplete
+            return _write_failed(label, exc)
+        runs[case or sc.name] = (result.t, result.data)
         if result.complete:
             print(f"{label}: {result.stats['steps']} steps of {sc.coupling.step:g} s "
                   f"({sc.coupling.algorithm}) in {result.stats['wall_time']:.2f} s -> "
@@ -178,8 +228,11 @@ def _run_cases(args, scenario, out: Path, stop) -> int:
                 return stop.exit_code if stop() else EXIT_INTERRUPTED
             status = 1
     if not args.no_plot and runs:
-        for path in plot_results(out, runs, scenario):
-            print(f"plot {path}")
+        try:
+            for path in plot_results(out, runs, scenario):
+                print(f"plot {path}")
+        except OSError as exc:
+            return _write_failed(f"{scenario.name}: plots", exc)
     return status
 
 
@@ -195,7 +248,20 @@ def reference_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
+    locked = _locked("orchestrate reference", out)
+    if isinstance(locked, int):
+        return locked
+    lock, created = locked
+    code = EXIT_FAILURE
+    try:
+        code = _reference_cases(args, scenario, out)
+    finally:
+        _unlock(lock, out, created, code)
+    return code
 
+
+def _reference_cases(args, scenario, out: Path) -> int:
+    """The reference of each case (or the scenario), written; the exit code."""
     for case, sc in _cases(scenario, args.case):
         try:
             ref = reference_for(sc)
@@ -204,13 +270,17 @@ def reference_main(argv=None) -> int:
             return 2
         target = out / case if case else out
         columns = {k: v for k, v in ref.data.items() if k in sc.outputs} or ref.data
-        write_csv(target / "reference.csv", ref.t, columns)
-        atomic_write_text(target / "reference.json", json.dumps(
-            {"status": ref.status, "message": ref.message, "wall_time": ref.wall_time,
-             "scenario": str(sc.source), "case": case, "model": "slewgear.reference (Radau)"},
-            indent=2) + "\n")
-        print(f"{sc.name}{f' [{case}]' if case else ''}: reference in {ref.wall_time:.2f} s "
-              f"-> {target / 'reference.csv'}")
+        label = f"{sc.name}{f' [{case}]' if case else ''}"
+        try:
+            (target / "reference.json").unlink(missing_ok=True)  # the JSON last, as for run
+            write_csv(target / "reference.csv", ref.t, columns)
+            atomic_write_text(target / "reference.json", json.dumps(
+                {"status": ref.status, "message": ref.message, "wall_time": ref.wall_time,
+                 "scenario": str(sc.source), "case": case,
+                 "model": "slewgear.reference (Radau)"}, indent=2) + "\n")
+        except OSError as exc:
+            return _write_failed(label, exc)
+        print(f"{label}: reference in {ref.wall_time:.2f} s -> {target / 'reference.csv'}")
     return 0
 
 
@@ -241,17 +311,28 @@ def compare_main(argv=None) -> int:
             status = 1
         report[case or sc.name] = table
         print(f"\n{sc.name}{f' [{case}]' if case else ''}: {sc.coupling.algorithm}, "
-              f"H = {sc.coupling.step:g} s")
-        print(f"{'signal':28s} {'max error':>12s} {'RMS error':>12s} {'peak':>12s} "
-              f"{'max/peak':>9s}")
+              f"H = {sc.coupling.step:g} s (errors and peak in the signal's unit)")
+        print(f"{'signal':28s} {'unit':>8s} {'max error':>12s} {'RMS error':>12s} "
+              f"{'peak':>12s} {'max/peak':>9s}")
         for name, row in table.items():
             flag = "" if row["max_error_rel_peak"] <= args.tolerance else "  > tolerance"
             if flag:
                 status = max(status, 1)
-            print(f"{name:28s} {row['max_error']:12.4g} {row['rms_error']:12.4g} "
+            unit = _unit(result, name)
+            print(f"{name:28s} {unit:>8s} {row['max_error']:12.4g} {row['rms_error']:12.4g} "
                   f"{row['peak']:12.4g} {row['max_error_rel_peak']:9.2%}{flag}")
-    atomic_write_text(out / "comparison.json", json.dumps(report, indent=2) + "\n")
+    path = out / "comparison.json"
+    try:
+        atomic_write_text(path, json.dumps(report, indent=2) + "\n")
+    except OSError as exc:
+        return _write_failed(scenario.name, exc)
+    print(f"wrote {path}")
     return status
+
+
+def _unit(result, signal: str) -> str:
+    """The unit of a recorded signal ("-" when the FMU declares none)."""
+    return (getattr(result, "units", None) or {}).get(signal) or "-"
 
 
 def convergence_main(argv=None) -> int:
@@ -262,8 +343,11 @@ def convergence_main(argv=None) -> int:
         "step, the scenario's algorithm or --algorithm), compare each run with the monolithic "
         "reference and report the worst max error relative to the reference peak and the "
         "observed order log2(e(H)/e(H/2)); writes DIR/convergence.json.")
-    p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel", "implicit"), default=None)
-    p.add_argument("--halvings", type=int, default=2, help="how many times to halve H")
+    p.add_argument("--algorithm", choices=("jacobi", "gauss-seidel", "implicit"), default=None,
+                   help="coupling algorithm of every run (default: the scenario's)")
+    p.add_argument("--halvings", type=int, default=2,
+                   help="how many times to halve the communication step H: runs at H, H/2, "
+                        "..., H/2**N (default 2, i.e. three runs)")
     p.add_argument("--stop", type=float, default=None, help="shorter horizon [s]")
     started = _start(p, argv)
     if isinstance(started, int):
@@ -299,7 +383,12 @@ def convergence_main(argv=None) -> int:
     for r in rows:
         order = f"{r['order']:.2f}" if r.get("order") is not None else "-"
         print(f"{r['step']:10.3g} {r['error']:15.4%} {order:>6s}  {r['worst_signal']}")
-    atomic_write_text(out / "convergence.json", json.dumps(
-        {"scenario": str(scenario.source), "algorithm": raw["coupling"]["algorithm"],
-         "runs": rows}, indent=2) + "\n")
+    path = out / "convergence.json"
+    try:
+        atomic_write_text(path, json.dumps(
+            {"scenario": str(scenario.source), "algorithm": raw["coupling"]["algorithm"],
+             "runs": rows}, indent=2) + "\n")
+    except OSError as exc:
+        return _write_failed(scenario.name, exc)
+    print(f"wrote {path}")
     return 0

@@ -4,6 +4,23 @@ Exit codes: 0 a feasible design was found (``DIR/optimized.json`` written), 1 no
 an evaluation could not be attempted (environment fault), 2 bad input (scenario problems, an
 existing log without ``--resume``), 130 interrupted (the log keeps every completed
 evaluation; ``--resume`` continues).
+
+Decisions
+---------
+* ``--resume`` appends to a log only when ``DIR/problem.json`` proves it is this problem's: a
+  non-empty log beside a missing or unreadable ``problem.json`` is refused (exit 2), as is a
+  fingerprint of another problem.
+* ``DIR`` is ours to write when it holds no ``report.md`` or one of ``orchestrate optimize``
+  (it starts with ``# Integrated design:``); another command's ``report.md`` is refused (exit
+  2) before anything runs, never overwritten.
+* ``--no-report`` writes ``optimized.json`` and ``result.json`` only (no cases, no
+  ``report.md``, no PNG); report files of an earlier run in DIR are left as they are.
+* The report cases (minutes of simulation) are kept in ``DIR/report_cases.json`` under a key
+  of the problem's fingerprint, the start design's and the best design's evaluation keys
+  (which include the FMU hashes): a ``--resume`` that changed nothing reuses them. Cases that
+  failed are never kept.
+* An unusable ``--scheduler`` (not an address, nobody answering) is one line and exit 2; a
+  file that cannot be written (a full disk) one line and exit 1.
 """
 
 from __future__ import annotations
@@ -23,7 +40,7 @@ from ..errors import (
     EvaluationError,
     LogError,
 )
-from ..files import atomic_write_text
+from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
 from . import optimizer
@@ -38,12 +55,14 @@ files in DIR:
   evaluations.jsonl  every completed evaluation, one JSON line each (design, parameters,
                      objective, constraints, status, message, wall time, worker), durable
                      before the optimiser sees it
-  problem.json       fingerprint of the problem; --resume refuses a log of another problem
+  problem.json       fingerprint of the problem; --resume refuses a log of another problem,
+                     and a log whose problem.json is missing
   optimized.json     the best feasible design as a scenario for 'orchestrate run'
   report.md          result, design variables, constraints, cases table, plots
   result.json        the same numbers for scripts
   cases.csv          cases (the scenario's, the start, the optimised) over the experiment
   fig6_slew.png / fig7_slew.png, history.png
+  report_cases.json  the simulated report cases, reused by a --resume that changed nothing
 
 resuming: after a crash or kill -9 run the same command with --resume. The optimiser replays
 the points it visited from the log (no re-simulation) and continues; evaluations that were in
@@ -96,15 +115,58 @@ def _fingerprint(problem) -> dict:
             "sha256": hashlib.sha256(blob.encode()).hexdigest()}
 
 
+def _log_is_empty(log_path: Path) -> bool:
+    try:
+        return not log_path.read_bytes().strip()
+    except FileNotFoundError:
+        return True
+    except OSError:
+        return False
+
+
 def _fingerprint_mismatch(out: Path, problem) -> str | None:
+    """Why the log in ``out`` may not be continued for ``problem`` (None if it may).
+
+    A log with records needs a readable ``problem.json`` with this problem's fingerprint; an
+    empty (or absent) log needs nothing.
+    """
     path = out / "problem.json"
+    log_path = out / "evaluations.jsonl"
+    if _log_is_empty(log_path):
+        return None
+    try:
+        theirs = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return (f"{out}: --resume: {path.name} is missing, so the log there cannot be verified "
+                f"to be this problem's (nothing is appended to it); choose another --out, or "
+                f"restore {path.name}")
+    except (OSError, ValueError) as exc:
+        return (f"{out}: --resume: {path.name} cannot be read ({exc}), so the log there "
+                f"cannot be verified to be this problem's; choose another --out")
+    if not isinstance(theirs, dict) or theirs.get("sha256") != _fingerprint(problem)["sha256"]:
+        scenario = theirs.get("scenario") if isinstance(theirs, dict) else "?"
+        return (f"{out}: --resume: the log there belongs to another problem "
+                f"({scenario}); choose another --out")
+    return None
+
+
+_REPORT_TITLE = "# Integrated design: "
+
+
+def _foreign_report(out: Path) -> str | None:
+    """Why ``out`` holds a ``report.md`` this command must not overwrite (None if it may)."""
+    path = out / "report.md"
     if not path.exists():
         return None
-    theirs = json.loads(path.read_text(encoding="utf-8"))
-    if theirs.get("sha256") != _fingerprint(problem)["sha256"]:
-        return (f"{out}: --resume: the log there belongs to another problem "
-                f"({theirs.get('scenario')}); choose another --out")
-    return None
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            first = fh.readline()
+    except OSError as exc:
+        return f"{path}: cannot be read ({exc.strerror or exc})"
+    if first.startswith(_REPORT_TITLE):
+        return None
+    return (f"{path} was not written by 'orchestrate optimize' (it would be overwritten); "
+            f"choose another --out")
 
 
 def _write_fingerprint(out: Path, problem) -> None:
@@ -190,6 +252,9 @@ def _output_of(args, problem) -> tuple[Path, Path]:
     mismatch = _fingerprint_mismatch(out, problem) if args.resume else None
     if mismatch:
         raise _Refused(f"orchestrate optimize: {mismatch}")
+    foreign = _foreign_report(out)
+    if foreign:
+        raise _Refused(f"orchestrate optimize: --out {out}: {foreign}")
     return out, log_path
 
 
@@ -199,6 +264,8 @@ def _connect(args):
         return None
     try:
         return optimizer.start_client(args.scheduler, args.workers)
+    except ValueError as exc:
+        raise _Refused(f"orchestrate optimize: --scheduler: {exc}") from None
     except OSError as exc:
         where = (f"--scheduler {args.scheduler}: cannot connect" if args.scheduler
                  else "cannot start a local Dask cluster")
@@ -224,16 +291,65 @@ def _search(args, problem, client, log, stop):
             bar.close()
 
 
+_CASES_CACHE = "report_cases.json"
+
+
+def _cases_key(problem, result) -> str:
+    """Key of the report cases: the problem's fingerprint, the start and the best design."""
+    blob = json.dumps({"problem": _fingerprint(problem)["sha256"],
+                       "start": result.start.get("key"),
+                       "best": None if result.best is None else result.best.get("key")},
+                      sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _cached_cases(out: Path, key: str) -> dict | None:
+    """The report cases kept in ``out`` under ``key`` (None if absent, stale or unreadable)."""
+    try:
+        kept = json.loads((out / _CASES_CACHE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(kept, dict) or kept.get("key") != key:
+        return None
+    cases = kept.get("cases")
+    return cases if isinstance(cases, dict) else None
+
+
+def _report_cases(args, problem, result, client, out: Path) -> dict:
+    """The report cases, from ``report_cases.json`` when the key matches, else simulated."""
+    key = _cases_key(problem, result)
+    cases = _cached_cases(out, key)
+    if cases is not None:
+        print(f"report: {len(cases)} case(s) from {out / _CASES_CACHE} (problem and best "
+              f"design unchanged)", file=sys.stderr)
+        return cases
+    cases = _simulate_cases(client, problem, result, not args.no_progress)
+    if all(c.get("status") != "failed" for c in cases.values()):
+        atomic_write_text(out / _CASES_CACHE, json.dumps(
+            {"key": key, "cases": cases}, default=json_default, allow_nan=True) + "\n")
+    return cases
+
+
 def _report(args, problem, result, client, out: Path) -> int:
     """``optimized.json``, the report cases and files, and the closing line."""
     optimized = None
-    if result.best is not None:
-        optimized = optimized_scenario(problem, result.best["parameters"], out)
-    cases = {} if args.no_report else _simulate_cases(client, problem, result,
-                                                      not args.no_progress)
-    extra = {"workers": "in-process" if client is None else
-             len(client.scheduler_info().get("workers", {}))}
-    write_report(out, problem, result, cases, optimized, extra)
+    try:
+        if result.best is not None:
+            optimized = optimized_scenario(problem, result.best["parameters"], out)
+        cases = {} if args.no_report else _report_cases(args, problem, result, client, out)
+        extra = {"workers": "in-process" if client is None else
+                 len(client.scheduler_info().get("workers", {}))}
+        write_report(out, problem, result, cases, optimized, extra,
+                     report=not args.no_report)
+    except ScenarioError as exc:  # e.g. an FMU file deleted since the search
+        print(f"orchestrate optimize: the optimised scenario does not load: {exc}; the log "
+              f"keeps every evaluation: run again with --resume", file=sys.stderr)
+        return EXIT_FAILURE
+    except OSError as exc:
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"orchestrate optimize: cannot write{where}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return EXIT_FAILURE
     best = "none" if result.best is None else f"{result.best['objective']:.6g}"
     print(f"{problem.scenario.name}: {result.method} {result.status} ({result.message}); "
           f"objective {result.start.get('objective')!s:.10} -> {best}; "

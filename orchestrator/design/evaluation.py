@@ -19,8 +19,12 @@ Status of an evaluation
 ``diverged``
     The trajectory left the finite range (NaN, inf or a magnitude above :data:`BLOW_UP`).
 
-None of these raises: a bad design is a record, never a crash. Only an environment fault (a
-worker that sees a different FMU file than the client) raises :class:`EvaluationError`.
+None of these raises: a bad design is a record, never a crash. Only an environment fault raises
+:class:`EvaluationError`, and it is never a record (so never logged, never served from the
+cache by ``--resume``): a worker that sees a different FMU file than the client, an FMU file
+that is missing or unreadable (``build/fmus`` deleted during a run), or an evaluation scenario
+that no longer loads. A design whose parameters the FMUs refuse is ``infeasible`` only when
+every FMU file is still there; otherwise the refusal is the missing file's, not the design's.
 """
 
 from __future__ import annotations
@@ -95,13 +99,28 @@ def make_task(problem, parameters: dict, fmu_hashes: dict) -> dict:
 
 
 def _scenario(task):
-
+    """The parsed evaluation scenario of ``task`` (once per worker)."""
     skey = hashlib.sha256(_canonical(task["raw"]).encode()).hexdigest()
     cache = _WORKER["scenarios"]
     if skey not in cache:
-        cache[skey] = parse_scenario(task["raw"], task["source"],
-                                     resolve_fmu=task["fmu_files"].__getitem__)
+        _check_files(task["fmu_files"].values())
+        try:
+            cache[skey] = parse_scenario(task["raw"], task["source"],
+                                         resolve_fmu=task["fmu_files"].__getitem__)
+        except ScenarioError as exc:  # it loaded on the client: this worker's environment
+            raise EvaluationError(f"worker {socket.gethostname()}:{os.getpid()}: the "
+                                  f"evaluation scenario does not load here: {exc}") from None
     return cache[skey]
+
+
+def _check_files(paths) -> None:
+    """:class:`EvaluationError` naming the first FMU file that is not a readable file."""
+    for path in paths:
+        if not (os.path.isfile(path) and os.access(path, os.R_OK)):
+            raise EvaluationError(
+                f"worker {socket.gethostname()}:{os.getpid()}: FMU file {path} is missing or "
+                f"unreadable (an environment fault, not a result of the design: nothing was "
+                f"logged); rebuild it with 'orchestrate build' and run again with --resume")
 
 
 def worker_pool():
@@ -112,7 +131,8 @@ def worker_pool():
 
 
 def _check_fmus(scenario, hashes: dict) -> None:
-
+    """Every FMU file is there and is the client's (its sha256), else :class:`EvaluationError`."""
+    _check_files(inst.fmu for inst in scenario.instances.values())
     for name, inst in scenario.instances.items():
         sha = FmuUnit.load(inst.fmu).sha256
         if hashes.get(name) not in (None, sha):
@@ -244,8 +264,10 @@ def evaluate(task: dict) -> dict:
         values.update(_static_constraints(sc, task["constraints"]))
         _simulate(sc, pool, task, rec, values)
     except (ScenarioError, ParameterError) as exc:
+        _check_files(inst.fmu for inst in base.instances.values())  # the file's, not the design's
         rec["status"], rec["message"] = "infeasible", f"parameters refused: {exc}"
     except (CoSimulationError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        _check_files(inst.fmu for inst in base.instances.values())
         rec["status"], rec["message"] = "failed", f"{type(exc).__name__}: {exc}"
     _judge(rec, values, task["constraints"])
     rec["wall_time"] = time.perf_counter() - start

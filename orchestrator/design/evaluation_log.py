@@ -6,6 +6,15 @@ the evaluations still in flight. :meth:`EvaluationLog.open` reads what is there,
 half-written last line (and cuts it from the file), and hands the records back so that a
 resumed run replays the optimiser from the cache and appends only new evaluations: every
 completed evaluation is in the file exactly once.
+
+What :meth:`EvaluationLog.open` refuses (:class:`~orchestrator.errors.LogError`, naming the
+file and the line): a line that is not JSON anywhere but at the end; a line that is JSON but
+not an evaluation record (``[1, 2]``, ``5``, ``{}``: a record is an object with a non-empty
+string ``"key"``, an ``"objective"`` that is a number, ``null``, ``"inf"`` or ``"-inf"``, and
+``"constraints"`` as an object); and a second record with a key already in the file. This
+program writes each key once, so a duplicate means the file was edited or two logs were
+concatenated: the log is refused rather than one of the two silently preferred (which one
+the optimiser should trust cannot be known); remove the line named to continue.
 """
 
 from __future__ import annotations
@@ -17,7 +26,27 @@ from pathlib import Path
 from ..errors import LogError
 from ..files import finite_json, from_finite_json, lock_file
 
-__all__ = ["EvaluationLog"]
+__all__ = ["EvaluationLog", "check_record"]
+
+
+def _shown(line: bytes) -> str:
+    text = line.decode("utf-8", "replace").strip()
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def check_record(rec) -> str:
+    """Why ``rec`` (a parsed log line) is not an evaluation record ("" if it is)."""
+    if not isinstance(rec, dict):
+        return f"expected an evaluation record (a JSON object) but found {type(rec).__name__}"
+    if not isinstance(rec.get("key"), str) or not rec["key"]:
+        return "expected an evaluation record with a 'key' (a non-empty string)"
+    objective = rec.get("objective")
+    if not (objective is None or objective in ("inf", "-inf")
+            or (isinstance(objective, int | float) and not isinstance(objective, bool))):
+        return f"expected 'objective' to be a number or null but found {objective!r}"
+    if not isinstance(rec.get("constraints", {}), dict):
+        return "expected 'constraints' to be an object (name -> value)"
+    return ""
 
 
 class EvaluationLog:
@@ -44,8 +73,9 @@ class EvaluationLog:
         ------
         LogError
             If ``path`` exists and ``resume`` is False (nothing is overwritten), another
-            process holds the file (its lock is held until :meth:`close`), or a line other
-            than the last cannot be read.
+            process holds the file (its lock is held until :meth:`close`), a line other
+            than the last cannot be read, a line is not an evaluation record, or a key is
+            in the file twice (see the module docstring). The file is not changed then.
         """
         path = Path(path)
         records = []
@@ -62,31 +92,11 @@ class EvaluationLog:
                            f"(it holds the file lock); wait for it or choose another --out") \
                 from None
         if existed:
-            data = path.read_bytes()
-            lines = data.split(b"\n")
-            good = 0  # bytes of complete, readable lines
-            for i, line in enumerate(lines):
-                if not line.strip():
-                    good += len(line) + 1
-                    continue
-                last = i == len(lines) - 1 or all(not x.strip() for x in lines[i + 1:])
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    if last:  # half-written by a crash: drop it
-                        break
-                    raise LogError(f"{path}: line {i + 1} is not a JSON record") from None
-                if i == len(lines) - 1:  # complete JSON but no newline: keep, add the newline
-                    records.append(rec)
-                    good = len(data)
-                    break
-                records.append(rec)
-                good += len(line) + 1
-            if good < len(data):
-                os.ftruncate(fh.fileno(), good)
-            elif data and not data.endswith(b"\n"):
-                fh.write("\n")
-                fh.flush()
+            try:
+                records = _read(path, fh)
+            except BaseException:
+                fh.close()
+                raise
         for rec in records:
             rec["objective"] = from_finite_json(rec.get("objective"))
             rec["constraints"] = {k: from_finite_json(v)
@@ -103,3 +113,45 @@ class EvaluationLog:
     def close(self) -> None:
         """Close the file."""
         self._fh.close()
+
+
+def _read(path: Path, fh) -> list[dict]:
+    """The records of the locked log ``path``; a torn last line is cut from the file."""
+    records, first_line = [], {}
+    data = path.read_bytes()
+    lines = data.split(b"\n")
+    good = 0  # bytes of complete, readable lines
+    for i, line in enumerate(lines):
+        if not line.strip():
+            good += len(line) + 1
+            continue
+        last = i == len(lines) - 1 or all(not x.strip() for x in lines[i + 1:])
+        try:
+            rec = json.loads(line)
+        except ValueError:  # not JSON, or not UTF-8
+            if last:  # half-written by a crash: drop it
+                break
+            raise LogError(f"{path}: line {i + 1} is not a JSON record: "
+                           f"{_shown(line)}") from None
+        problem = check_record(rec)
+        if problem:
+            raise LogError(f"{path}: line {i + 1}: {problem}: {_shown(line)} (remove "
+                           f"or repair the line, or choose another --out)")
+        if rec["key"] in first_line:
+            raise LogError(
+                f"{path}: line {i + 1}: the evaluation {rec['key'][:16]}... is already "
+                f"on line {first_line[rec['key']]} (a log holds each evaluation once: "
+                f"remove one of the two lines, or choose another --out)")
+        first_line[rec["key"]] = i + 1
+        if i == len(lines) - 1:  # complete JSON but no newline: keep, add the newline
+            records.append(rec)
+            good = len(data)
+            break
+        records.append(rec)
+        good += len(line) + 1
+    if good < len(data):
+        os.ftruncate(fh.fileno(), good)
+    elif data and not data.endswith(b"\n"):
+        fh.write("\n")
+        fh.flush()
+    return records

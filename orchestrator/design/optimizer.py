@@ -63,6 +63,13 @@ def start_client(scheduler: str | None = None, workers: int | None = None):
     -------
     distributed.Client
         ``client.cluster`` is the local cluster when one was started (close both).
+
+    Raises
+    ------
+    ValueError
+        ``scheduler`` is not an address (``notaurl``, a port out of range).
+    OSError
+        No scheduler answers at ``scheduler`` (within 20 s).
     """
     import logging
     import os
@@ -70,7 +77,11 @@ def start_client(scheduler: str | None = None, workers: int | None = None):
     from distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler, timeout=20)
+        try:
+            return Client(scheduler, timeout=20)
+        except (ValueError, TypeError, OverflowError) as exc:  # not an address at all
+            raise ValueError(f"expected a scheduler address such as tcp://host:8786 but found "
+                             f"{scheduler!r} ({exc})") from None
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                            dashboard_address=":0", silence_logs=logging.ERROR)
@@ -78,8 +89,22 @@ def start_client(scheduler: str | None = None, workers: int | None = None):
 
 
 def fmu_hashes(scenario) -> dict[str, str]:
-    """sha256 of every instance's FMU file."""
-    return {n: sha256_file(i.fmu) for n, i in scenario.instances.items()}
+    """sha256 of every instance's FMU file.
+
+    Raises
+    ------
+    EvaluationError
+        If an FMU file cannot be read (deleted, unreadable): an environment fault.
+    """
+    out = {}
+    for n, i in scenario.instances.items():
+        try:
+            out[n] = sha256_file(i.fmu)
+        except OSError as exc:
+            raise EvaluationError(f"instance {n!r}: cannot read {i.fmu} "
+                                  f"({exc.strerror or exc}); rebuild it with 'orchestrate "
+                                  f"build' and run again with --resume") from None
+    return out
 
 
 def _value(rec) -> float:

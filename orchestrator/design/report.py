@@ -1,14 +1,18 @@
 """What ``orchestrate optimize`` leaves in its output directory besides the log.
 
 * ``optimized.json`` -- the scenario with the best design's parameters, without the
-  ``optimize`` section, checked by the scenario loader before it is written;
+  ``optimize`` section, checked by the scenario loader before it is written. It has no
+  ``output_dir``: an absolute path would not survive moving or sharing the directory, and a
+  relative one would be read against the working directory, not the file's; so ``orchestrate
+  run optimized.json`` writes to its default ``out/<name>_optimized`` (or ``--out``);
 * ``cases.csv`` and ``fig6_slew.png`` / ``fig7_slew.png`` -- the scenario's cases, the start
   point and the optimised design co-simulated over the full experiment with the scenario's
   own coupling (like the seed's Figs 6 and 7);
 * ``history.png`` -- objective per evaluation and the best feasible so far;
 * ``result.json`` and ``report.md`` -- the numbers, for machines and for people.
 
-Every file is written atomically.
+Every file is written atomically. Without the report (``--no-report``) only
+``optimized.json`` and ``result.json`` are written.
 """
 
 from __future__ import annotations
@@ -35,14 +39,18 @@ _DECIMATE_TO = 2000  # points kept per signal for the case plots and tables
 
 
 def optimized_scenario(problem, parameters: dict, out_dir: Path) -> dict:
-    """The raw scenario of the optimised design (loads with :func:`load_scenario`)."""
+    """The raw scenario of the optimised design (loads with :func:`load_scenario`).
+
+    ``out_dir`` is where ``optimized.json`` goes (the name its problems are reported under);
+    the scenario carries no ``output_dir`` (see the module docstring).
+    """
     raw, fmu_files = resolved_raw(problem.scenario.with_parameters(parameters))
     raw.pop("cases", None)
     raw["name"] = f"{problem.scenario.name}_optimized"
     raw["description"] = (f"Optimised design of {problem.scenario.name} "
                           f"(orchestrate optimize); the parameters set by the optimiser are "
                           f"{', '.join(sorted(parameters))}.")
-    raw["output_dir"] = str((Path(out_dir) / "run").resolve())
+    raw.pop("output_dir", None)  # portable: run's default, or its --out
     parse_scenario(copy.deepcopy(raw), Path(out_dir) / "optimized.json",  # must load
                    resolve_fmu=fmu_files.__getitem__)
     return raw
@@ -155,14 +163,23 @@ def _csv(rows: list[dict]) -> str:
 
 
 def write_report(out_dir: Path, problem, result, cases: dict, optimized_raw: dict | None,
-                 extra: dict) -> None:
-    """Write ``result.json``, ``report.md``, ``cases.csv`` and the plots into ``out_dir``."""
+                 extra: dict, report: bool = True) -> None:
+    """Write ``result.json``, ``report.md``, ``cases.csv`` and the plots into ``out_dir``.
+
+    With ``report=False`` (``--no-report``) only ``optimized.json`` (when there is a best
+    design) and ``result.json`` are written: no ``report.md``, ``cases.csv`` or PNG.
+    """
     out_dir = Path(out_dir)
     signals = _plot_signals(problem)
     name = problem.scenario.name
     if optimized_raw is not None:
         atomic_write_text(out_dir / "optimized.json", json.dumps(optimized_raw, indent=2) + "\n")
-    rows = case_table(cases, signals)
+    rows = case_table(cases, signals) if report else []
+    if not report:
+        summary = _summary(problem, result, rows, extra)
+        atomic_write_text(out_dir / "result.json",
+                          json.dumps(finite_json(summary), indent=2, allow_nan=False) + "\n")
+        return
     if rows:
         atomic_write_text(out_dir / "cases.csv", _csv(rows))
         runs = {c: (np.asarray(r["t"]), {k: np.asarray(v) for k, v in r["data"].items()})
