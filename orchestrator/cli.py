@@ -7,6 +7,7 @@ exit code (0 ok, 1 a failed run or check, 2 bad usage), so tests call it in-proc
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import sys
 
@@ -65,6 +66,10 @@ def main(argv=None) -> int:
     parser.add_argument("--version", action="version", version=f"slewgear {__version__}")
     parser.add_argument("command", choices=sorted(_COMMANDS), help="what to do")
     parser.add_argument("args", nargs=argparse.REMAINDER, help="arguments of the command")
+    if argv and not argv[0].startswith("-") and argv[0] not in _COMMANDS:
+        print(f"orchestrate: error: argument command: invalid choice: {argv[0]!r}"
+              f"{_suggestion(argv[0])} (see 'orchestrate --help')", file=sys.stderr)
+        return 2
     try:
         ns = parser.parse_args(argv[:1] if argv and not argv[0].startswith("-") else argv)
     except SystemExit as exc:
@@ -75,6 +80,14 @@ def main(argv=None) -> int:
         return func(argv[1:])
     except SystemExit as exc:  # a subcommand's argparse: --help (0) or bad usage (2)
         return int(exc.code or 0)
+
+
+def _suggestion(word: str) -> str:
+    """``"; did you mean 'run'?"`` for a mistyped command (``rn``, ``optimise``), else ""."""
+    close = difflib.get_close_matches(word.lower(), list(_COMMANDS), n=2, cutoff=0.6)
+    if not close:
+        return f"; expected one of {', '.join(_COMMANDS)}"
+    return "; did you mean " + " or ".join(repr(c) for c in close) + "?"
 
 
 def entry() -> None:

@@ -6,14 +6,15 @@ needs it (the FMUs bundle this package and run with numpy and scipy only).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 
 from .gears import GearLaw, convexity, pitch_curves
 
-__all__ = ["headless_pyplot", "plot_gear", "plot_single_beam_cases", "plot_two_beam_cases",
-           "save_case_figures"]
+__all__ = ["headless_pyplot", "law_label", "case_label", "case_style", "plot_gear",
+           "plot_single_beam_cases", "plot_two_beam_cases", "save_case_figures"]
 
 _STYLE = {"circular": dict(color="0.35", lw=1.0, ls="-", label="#1 circular 1:1"),
           "general": dict(color="tab:blue", lw=1.3, ls="--", label="#2 general noncircular"),
@@ -28,6 +29,39 @@ def headless_pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+_FLOAT = re.compile(r"(?<![\w.])-?\d+\.\d+(?:[eE][+-]?\d+)?|(?<![\w.])-?\d+[eE][+-]?\d+")
+
+
+def law_label(law, digits: int = 6) -> str:
+    """``repr(law)`` with its numbers at ``digits`` significant digits, for titles.
+
+    >>> class Law:
+    ...     def __repr__(self):
+    ...         return "HyperbolicGear(c1=0.3141592653589793, c2=1.81478, C=0.1)"
+    >>> law_label(Law())
+    'HyperbolicGear(c1=0.314159, c2=1.81478, C=0.1)'
+    """
+    return _FLOAT.sub(lambda m: f"{float(m.group()):.{digits}g}", repr(law))
+
+
+def case_label(structure: str, case: str, joint: int | None = None) -> str:
+    """A readable case label: ``single beam, general case`` or ``..., joint 1``."""
+    where = {"single": "single beam", "two": "two-beam structure"}.get(structure, structure)
+    return f"{where}, {case} case" + ("" if joint is None else f", joint {joint}")
+
+
+def _radius_labels(axp, theta) -> None:
+    """Few, small radius labels on a ray the curve does not cross."""
+    from matplotlib.ticker import MaxNLocator
+
+    axp.yaxis.set_major_locator(MaxNLocator(nbins=4))
+    axp.tick_params(axis="y", labelsize=7)
+    axp.tick_params(axis="x", labelsize=8)
+    lo, hi = np.degrees(np.min(theta)), np.degrees(np.max(theta))
+    free = 360.0 - (hi - lo)
+    axp.set_rlabel_position((hi + free / 2) % 360 if free > 30 else lo - 15)
 
 
 def plot_gear(law: GearLaw, path: Path, title: str = "") -> Path:
@@ -64,21 +98,37 @@ def plot_gear(law: GearLaw, path: Path, title: str = "") -> Path:
         axp.plot(pc[key_t], pc[key_r] * 1e3, color="tab:red" if not cc.convex else "tab:blue")
         axp.plot([0, 0], [0, pc[key_r][0] * 1e3], color="0.6", lw=0.8)
         axp.plot([pc[key_t][-1]] * 2, [0, pc[key_r][-1] * 1e3], color="0.6", lw=0.8)
+        _radius_labels(axp, pc[key_t])
         verdict = "convex" if cc.convex else "NOT convex"
-        axp.set_title(f"({'bc'[k]}) {name} [mm]\n{verdict}, margin {cc.margin:.3g}", fontsize=9)
-    fig.suptitle(title or repr(law), fontsize=10)
+        axp.set_title(f"({'bc'[k]}) {name} [mm]\n{verdict}, margin {cc.margin:.3g}", fontsize=9,
+                      pad=14)
+    fig.suptitle(title or law_label(law), fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
+def case_style(case) -> dict:
+    """Line style of a case: the seed's for ``circular``, ``general``, ``optimal``.
+
+    A case named ``x_optimal`` is labelled ``#3 optimal integrated (x_optimal)``; one named
+    ``circular (note)`` is labelled ``#1 circular 1:1 (note)``.
+    """
+    text = str(case)
+    for key, style in _STYLE.items():
+        if text == key:
+            return dict(style)
+        if text.startswith(key + " "):
+            return dict(style, label=style["label"] + text[len(key):])
+        if text.endswith("_" + key):
+            return dict(style, label=f"{style['label']} ({text})")
+    return {"label": text}
+
+
 def _overlay(ax, results, name, scale=1.0):
     for case, (_, res) in results.items():
-        key = next((k for k in _STYLE if case == k or str(case).endswith("_" + k)), None)
-        style = dict(_STYLE[key], label=f"{_STYLE[key]['label']} ({case})") if key and \
-            key != case else _STYLE.get(case, {"label": case})
-        ax.plot(res.t, res.signal(name) * scale, **style)
+        ax.plot(res.t, res.signal(name) * scale, **case_style(case))
     ax.grid(True, alpha=0.3)
     ax.set_xlabel("time [s]")
 
@@ -108,7 +158,7 @@ def plot_single_beam_cases(results: dict, path: Path, title: str = "") -> Path:
         ax.set_title(label, fontsize=10)
     axes.flat[0].legend(fontsize=8)
     fig.suptitle(title or "Single flexible beam, 90 deg slew")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.96 if "\n" not in (title or "") else 0.94))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -132,8 +182,8 @@ def plot_two_beam_cases(results: dict, path: Path, title: str = "") -> Path:
         _overlay(ax, results, name, scale)
         ax.set_title(label, fontsize=10)
     axes.flat[0].legend(fontsize=8)
-    fig.suptitle(title or "Articulated two-beam structure, 90 deg slews")
-    fig.tight_layout()
+    fig.suptitle(title or "Articulated two-beam structure, 90 deg slews", fontsize=12)
+    fig.tight_layout(rect=(0, 0, 1, 0.975 if "\n" not in (title or "") else 0.96))
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -163,9 +213,11 @@ def save_case_figures(structure: str, drive: str, results: dict, out: Path) -> l
         for j, gear in enumerate(loop.gears, start=1):
             if case == "circular":
                 continue
-            suffix = "" if len(loop.gears) == 1 else f"_joint{j}"
+            joint = None if len(loop.gears) == 1 else j
+            suffix = "" if joint is None else f"_joint{j}"
             p = out / f"fig3_gear_{structure}_{case}{suffix}.png"
-            paths.append(plot_gear(gear, p, f"{structure} beam, {case} case{suffix}: {gear!r}"))
+            label = case_label(structure, case, joint)
+            paths.append(plot_gear(gear, p, f"{label}: {law_label(gear)}"))
     if structure == "single":
         paths.append(plot_single_beam_cases(
             results, out / f"fig6_single_beam_{drive}.png",

@@ -4,10 +4,11 @@ The closed loop is stiff (a pole near 4,300 rad/s for the circular single beam, 
 ``shared/spec/model.md``), so the default integrator is the implicit Radau IIA method at tight
 tolerances. Numerical failure is a status and a message in the result, never a traceback.
 
-Run as a program it simulates the seed's cases and prints a table; with ``--out DIR`` it also
-saves the Fig 3 and Fig 6 / Fig 7 analogues as PNG::
+Run as ``orchestrate cases`` (or ``python -m slewgear.reference``) it simulates the seed's cases
+and prints a table with units; with ``--out DIR`` it also saves the Fig 3 and Fig 6 / Fig 7
+analogues as PNG::
 
-    python -m slewgear.reference --structure both --out out/reference
+    orchestrate cases --structure both --out out/reference
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from scipy.integrate import solve_ivp
 from . import paper
 from .closed_loop import DRIVES, STRUCTURES, ClosedLoop, seed_loop
 
-__all__ = ["ReferenceResult", "simulate", "summarize", "main"]
+__all__ = ["ReferenceResult", "simulate", "summarize", "summary_unit", "main"]
 
 
 @dataclass
@@ -137,12 +138,27 @@ def summarize(result: ReferenceResult, n_joints: int) -> dict[str, float]:
     return out
 
 
+_UNITS = {"theta": "deg", "q": "m", "tau": "N.m", "E": "V", "current": "A"}
+
+
+def summary_unit(key: str) -> str:
+    """The unit of a :func:`summarize` key (``theta[1]_6s`` deg, ``q[2]_peak_time`` s).
+
+    >>> summary_unit("theta[2]_8s"), summary_unit("q[1]_peak"), summary_unit("q[1]_peak_time")
+    ('deg', 'm', 's')
+    """
+    if key.endswith("_time"):
+        return "s"
+    return _UNITS.get(key.split("[")[0].split("_")[0], "")
+
+
 def _print_table(structure: str, drive: str, rows: dict[str, dict[str, float]]) -> None:
     keys = list(next(iter(rows.values())).keys())
     print(f"\n{structure} structure, {drive} drive (monolithic reference, Radau)")
-    print(f"{'':22s}" + "".join(f"{case:>14s}" for case in rows))
+    print(f"{'':22s}{'unit':>6s}" + "".join(f"{case:>14s}" for case in rows))
     for key in keys:
-        print(f"{key:22s}" + "".join(f"{rows[c][key]:14.5g}" for c in rows))
+        print(f"{key:22s}{summary_unit(key):>6s}" + "".join(f"{rows[c][key]:14.5g}"
+                                                           for c in rows))
 
 
 def main(argv=None) -> int:
@@ -154,7 +170,7 @@ def main(argv=None) -> int:
         0 on success, 1 if an integration failed, 2 on bad usage.
     """
     parser = argparse.ArgumentParser(
-        prog="python -m slewgear.reference",
+        prog="orchestrate cases",
         description="Simulate the seed paper's 90-degree slews (circular, general noncircular "
                     "and optimal integrated gears) with the monolithic reference model, print "
                     "final angles and peak mode amplitudes, torques, voltages and currents, and "

@@ -47,9 +47,20 @@ def write_scenario(path, parameters, name="drive"):
         },
         "connections": [],
         "experiment": {"start": 0.0, "stop": 1.0, "step": 0.001},
+        "coupling": {"algorithm": "jacobi"},
     }
     path.write_text(json.dumps(scenario))
     return path
+
+
+@pytest.fixture
+def built(built_fmus, monkeypatch):
+    """``--scenario`` reads the file with load_scenario: resolve built-in FMUs to fresh builds."""
+    import orchestrator.fmu.build
+
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    return built_fmus
 
 
 @pytest.fixture(scope="module")
@@ -204,7 +215,7 @@ def test_circular_law_is_convex_with_wrap_lengths_of_half_c(tmp_path, capsys):
     assert "WARNING" not in (out / "report.md").read_text()
 
 
-def test_scenario_input_reads_the_motor_gear_instance(tmp_path, capsys):
+def test_scenario_input_reads_the_motor_gear_instance(tmp_path, capsys, built):
     scenario = write_scenario(tmp_path / "s.json", {"gear_law": 1, "c1": 0.3, "c2": 2.0,
                                                     "C": 0.2, "Kt": 0.5}, name="joint_drive")
     out = tmp_path / "out"
@@ -228,7 +239,7 @@ def test_scenario_input_reads_the_motor_gear_instance(tmp_path, capsys):
     assert not other.exists()
 
 
-def test_scenario_with_an_impossible_law(tmp_path, capsys):
+def test_scenario_with_an_impossible_law(tmp_path, capsys, built):
     scenario = write_scenario(tmp_path / "s.json", {"gear_law": 1, "c1": 0.2, "c2": 0.01})
     code, _, err = run(capsys, "--scenario", scenario, "--out", tmp_path / "out")
     assert code == 2 and "min_ratio" in err and not (tmp_path / "out").exists()
@@ -250,3 +261,42 @@ def test_wrap_length_of_a_circle_is_exact():
     t = np.linspace(0.0, 2.5, 7)
     assert wrap_length(0.3 * np.cos(t), 0.3 * np.sin(t)) == pytest.approx(0.75, rel=1e-14)
     assert wrap_length([0.0, 1.0], [0.0, 0.0]) == 1.0
+
+
+def test_scenario_input_uses_the_scenario_loader(tmp_path, capsys, built):
+    """Issue 12 item 16: duplicate keys and a NaN step are refused as ``run`` refuses them."""
+    good = write_scenario(tmp_path / "s.json", {"gear_law": 1, "c1": 0.3, "c2": 2.0})
+    text = good.read_text()
+    dup = tmp_path / "dup.json"
+    dup.write_text(text.replace('"c1": 0.3', '"c1": 0.3, "c1": 0.4'))
+    nan = tmp_path / "nan.json"
+    nan.write_text(text.replace('"step": 0.001', '"step": NaN'))
+    for path, where, what in ((dup, "$.instances.drive.parameters.c1", "duplicate key"),
+                              (nan, "$.experiment.step", "finite number")):
+        out = tmp_path / f"out_{path.stem}"
+        code, _, err = run(capsys, "--scenario", path, "--out", out)
+        assert code == 2 and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1
+        assert where in err and what in err
+        assert not out.exists()
+
+
+def test_scenario_parameters_are_checked_against_the_fmu(tmp_path, capsys, built):
+    path = write_scenario(tmp_path / "s.json", {"gear_law": 1, "c1": 0.3, "c2": 2.0,
+                                                "c3": 1.0})
+    code, _, err = run(capsys, "--scenario", path, "--out", tmp_path / "out")
+    assert code == 2 and "$.instances.drive.parameters.c3" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_figure_title_has_six_significant_digits(tmp_path, capsys, monkeypatch):
+    import orchestrator.export.gear as gear
+
+    titles = []
+    real = gear.plot_gear
+    monkeypatch.setattr(gear, "plot_gear",
+                        lambda law, p, title="": titles.append(title) or real(law, p, title))
+    code, _, _ = run(capsys, "--c1", math.pi / 10, "--c2", 1.81478, "--out", tmp_path / "o",
+                     "--samples", 11)
+    assert code == 0
+    assert titles and "c1=0.314159," in titles[0] and "0.3141592653" not in titles[0]

@@ -92,6 +92,12 @@ def test_cli_prints_table_and_saves_figures(tmp_path, capsys):
     assert main(["--structure", "single", "--t-end", "2", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "q[1]_peak" in out and "circular" in out
+    # every row of the table has its unit (issue 12 item 22)
+    rows = {line.split()[0]: line.split()[1] for line in out.splitlines()
+            if line[:1] in "tqEc" and len(line.split()) == 5}
+    assert rows["q[1]_peak"] == "m"  # (no theta_6s row: --t-end 2)
+    assert rows["q[1]_peak_time"] == "s" and rows["tau_peak"] == "N.m"
+    assert rows["E_peak"] == "V" and rows["current_peak"] == "A"
     for name in ("fig6_single_beam_ideal.png", "fig3_gear_single_general.png",
                  "fig3_gear_single_optimal.png"):
         data = (tmp_path / name).read_bytes()
@@ -102,3 +108,11 @@ def test_cli_bad_usage_exits_2(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--structure", "three"])
     assert e.value.code == 2
+
+
+def test_summary_units_cover_every_key(single_runs):
+    from slewgear.reference import summary_unit
+
+    res = single_runs["optimal"]
+    assert all(summary_unit(k) for k in summarize(res, 1))
+    assert summary_unit("theta[2]_8s") == "deg" and summary_unit("tau[1]_peak") == "N.m"

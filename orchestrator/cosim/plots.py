@@ -2,6 +2,11 @@
 
 Uses :mod:`slewgear.figures` with the scenario's roles mapping panel signals to
 ``instance.variable`` columns; a scenario without roles gets a grid of its recorded signals.
+
+A run of one of the seed paper's cases (a run or scenario named ``..._optimal``, say) with the
+ideal drive also shows the paper's other cases, simulated with the monolithic reference model
+(:func:`slewgear.closed_loop.seed_loop`), so that the Fig 6 / Fig 7 comparison of circular,
+general and optimal gears is visible from one run.
 """
 
 from __future__ import annotations
@@ -10,9 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from slewgear import figures
+from slewgear import figures, paper
+from slewgear.closed_loop import seed_loop
+from slewgear.reference import simulate
 
-__all__ = ["plot_results"]
+__all__ = ["plot_results", "paper_references"]
+
+REFERENCE_NOTE = "(paper, monolithic reference)"
+"""Appended to the case names of the overlaid paper cases (their legend entries)."""
+
+_MAX_REFERENCE_SPAN = 60.0
+"""Longest experiment [s] for which the paper's other cases are simulated for the overlay."""
 
 
 class _Series:
@@ -35,6 +48,61 @@ class _Series:
     def signal(self, name):
         return self._data[self._map[name]] if name in self._map else np.full(self.t.shape,
                                                                              np.nan)
+
+
+def _seed_case(name) -> str | None:
+    text = str(name)
+    return next((c for c in paper.CASES if text == c or text.endswith("_" + c)), None)
+
+
+def _ideal_drives(scenario, roles) -> bool:
+    for d in roles["drives"]:
+        params = scenario.instances[d].parameters
+        if any(params.get(k, 1.0) != 0 for k in ("Kb", "Im")):
+            return False
+    return True
+
+
+def paper_references(runs: dict, scenario) -> dict:
+    """The seed's cases missing from ``runs``, by the monolithic reference (for the overlay).
+
+    Only for a scenario with reference roles, the ideal drive (``Kb = Im = 0``) and runs that
+    name a seed case (``circular``, ``general``, ``optimal``, or a run named ``x_optimal``);
+    otherwise, or if an integration fails, nothing.
+
+    Parameters
+    ----------
+    runs : dict
+        ``case name -> (t, data)`` of the co-simulation.
+    scenario : Scenario
+        Its roles, experiment and drive parameters.
+
+    Returns
+    -------
+    dict
+        ``"circular (paper, monolithic reference)" -> (None, ReferenceResult)``.
+    """
+    roles = scenario.reference
+    if not roles or roles.get("structure") not in ("single", "two"):
+        return {}
+    present = {_seed_case(c) for c in runs} - {None}
+    span = scenario.stop - scenario.start
+    if not present or not _ideal_drives(scenario, roles) or not 0 < span <= _MAX_REFERENCE_SPAN:
+        return {}
+    n_out = max(1, round(span / 1e-3))  # fine enough not to alias the third mode
+    out = {}
+    for case in paper.CASES:
+        if case in present:
+            continue
+        try:
+            res = simulate(seed_loop(roles["structure"], case, "ideal"), t_end=span,
+                           dt_out=span / n_out)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            continue
+        if res.success:
+            res.t = res.t + scenario.start
+            out[f"{case} {REFERENCE_NOTE}"] = (None, res)
+    return out
 
 
 def plot_results(out_dir: Path, runs: dict, scenario, title: str = "") -> list[Path]:
@@ -63,6 +131,12 @@ def plot_results(out_dir: Path, runs: dict, scenario, title: str = "") -> list[P
                      f"H = {scenario.coupling.step:g} s)"
     if roles:
         series = {case: (None, _Series(t, data, roles)) for case, (t, data) in runs.items()}
+        others = paper_references(runs, scenario)
+        if others:
+            names = " and ".join(c.split(" ")[0] for c in others)
+            title += (f"\nfor comparison: the paper's {names} "
+                      f"case{'s' if len(others) > 1 else ''} by the monolithic reference model")
+            series = {**others, **series}
         if len(roles["drives"]) == 1:
             return [figures.plot_single_beam_cases(series, out_dir / "fig6_slew.png", title)]
         return [figures.plot_two_beam_cases(series, out_dir / "fig7_slew.png", title)]

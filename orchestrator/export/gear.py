@@ -1,10 +1,12 @@
 """``orchestrate gear``: export the pitch curves of a gear law for manufacture and review.
 
-The gear law comes from a scenario's MotorGear instance, from the hyperbolic parameters on the
-command line, or from a table of points (a general law, cubic-spline interpolated by
-:class:`slewgear.gears.TabulatedGear`). The geometry is entirely slewgear's:
-:func:`slewgear.gears.pitch_curves` gives the points, :func:`slewgear.gears.convexity` the
-verdict and :func:`slewgear.figures.plot_gear` the figure. This module only writes them out:
+The gear law comes from a scenario's MotorGear instance (the file read and validated by
+:func:`orchestrator.scenario.load_scenario`, as ``orchestrate run`` reads it), from the
+hyperbolic parameters on the command line, or from a table of points (a general law,
+cubic-spline interpolated by :class:`slewgear.gears.TabulatedGear`). The geometry is
+entirely slewgear's: :func:`slewgear.gears.pitch_curves` gives the points,
+:func:`slewgear.gears.convexity` the verdict and :func:`slewgear.figures.plot_gear` the figure.
+This module only writes them out:
 
 ``pitch_curves.csv``
     Both curves point by point, with units in the header row, full precision (``%.17g``).
@@ -40,7 +42,7 @@ from xml.sax.saxutils import escape
 import numpy as np
 
 from slewgear.components import MotorGearComponent
-from slewgear.figures import plot_gear
+from slewgear.figures import law_label, plot_gear
 from slewgear.gears import (
     DEFAULT_CENTRE_DISTANCE,
     DEFAULT_MIN_RATIO,
@@ -57,14 +59,17 @@ from slewgear.gears import (
 )
 from slewgear.params import ParameterError
 
-from ..errors import GearInputError, NonConvexGearError
+from ..errors import GearInputError, NonConvexGearError, ScenarioError
 from ..files import stage_file
+from ..scenario import load_scenario
+from ..scenario.checks import absolute_path, path_length_problem
 
 __all__ = [
     "CSV_COLUMNS",
     "CURVES",
     "DEFAULT_OUT",
     "DEFAULT_SAMPLES",
+    "MAX_SAMPLES",
     "CONVEXITY_SAMPLES",
     "FILES",
     "GearExport",
@@ -89,6 +94,10 @@ DEFAULT_OUT = Path("out/gear")
 
 DEFAULT_SAMPLES = 721
 """Default number of exported points per curve (every 1/8 degree of a 90 degree slew)."""
+
+MAX_SAMPLES = 100_000
+"""Most exported points per curve (every 0.0009 degree of a 90 degree slew): more would only
+fill memory (the convexity check and the report sample at least as finely)."""
 
 CONVEXITY_SAMPLES = 4001
 """Smallest number of driven angles on which convexity is judged (as in :func:`plot_gear`)."""
@@ -227,11 +236,15 @@ def build_law(gear_law: int = 1, c1: float = 0.153083, c2: float = 1.81478,
                    {"gear_law": 1, "c1": c1, "c2": c2, **common})
 
 
-def law_from_scenario(path, instance: str | None = None) -> LawSpec:
+def law_from_scenario(path, instance: str | None = None,
+                      resolve_fmu: Callable[[str], Path] | None = None) -> LawSpec:
     """The gear law of a MotorGear instance of a scenario JSON file.
 
-    The parameters ``gear_law``, ``c1``, ``c2``, ``C``, ``min_ratio`` and ``theta_max`` are read
-    from the instance's ``parameters``; absent ones take the MotorGear defaults.
+    The file is read and validated exactly as ``orchestrate run`` reads it
+    (:func:`orchestrator.scenario.load_scenario`: duplicate keys, NaN, the schema, every
+    parameter against the FMU's description and the gear itself). The parameters
+    ``gear_law``, ``c1``, ``c2``, ``C``, ``min_ratio`` and ``theta_max`` are then taken from the
+    instance's validated parameters; absent ones take the MotorGear defaults.
 
     Parameters
     ----------
@@ -239,6 +252,8 @@ def law_from_scenario(path, instance: str | None = None) -> LawSpec:
         Scenario JSON file.
     instance : str, optional
         Instance name; may be omitted when the scenario has exactly one MotorGear instance.
+    resolve_fmu : callable, optional
+        As in :func:`orchestrator.scenario.load_scenario` (default: build the FMUs if stale).
 
     Returns
     -------
@@ -247,23 +262,17 @@ def law_from_scenario(path, instance: str | None = None) -> LawSpec:
 
     Raises
     ------
+    ScenarioError
+        If the scenario has problems (every one of them, at its JSON path).
     GearInputError
-        If the file cannot be read, is not a scenario, or has no such MotorGear instance.
+        If it has no such MotorGear instance.
     ParameterError
         If the instance's gear law is impossible.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise GearInputError(f"{path}: cannot read the scenario ({exc.strerror or exc})") from exc
-    except json.JSONDecodeError as exc:
-        raise GearInputError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
-    instances = data.get("instances") if isinstance(data, dict) else None
-    if not isinstance(instances, dict):
-        raise GearInputError(f"{path}: expected a scenario with an 'instances' object")
-    gears = [name for name, spec in instances.items()
-             if isinstance(spec, dict) and spec.get("fmu") == "MotorGear"]
+    scenario = load_scenario(path, resolve_fmu)
+    instances = scenario.instances
+    gears = [name for name, inst in instances.items() if _is_motor_gear(inst)]
     if instance is None:
         if len(gears) != 1:
             raise GearInputError(f"{path}: --instance: expected one of {gears} (the scenario "
@@ -273,12 +282,11 @@ def law_from_scenario(path, instance: str | None = None) -> LawSpec:
         raise GearInputError(f"{path}: --instance: no instance {instance!r}; MotorGear "
                              f"instances are {gears}")
     if instance not in gears:
+        inst = instances[instance]
         raise GearInputError(f"{path}: --instance: {instance!r} is a "
-                             f"{instances[instance].get('fmu')!r} instance, not a MotorGear; "
+                             f"{inst.builtin or inst.fmu.name!r} instance, not a MotorGear; "
                              f"MotorGear instances are {gears}")
-    given = instances[instance].get("parameters", {}) or {}
-    if not isinstance(given, dict):
-        raise GearInputError(f"{path}: instance {instance!r}: 'parameters' must be an object")
+    given = instances[instance].parameters
     values = motor_gear_defaults()
     taken = {k: given[k] for k in values if k in given}
     values.update(taken)
@@ -287,6 +295,10 @@ def law_from_scenario(path, instance: str | None = None) -> LawSpec:
                    "from_scenario": sorted(taken),
                    "defaults": sorted(set(values) - set(taken))}
     return spec
+
+
+def _is_motor_gear(inst) -> bool:
+    return inst.builtin == "MotorGear" or (inst.builtin is None and inst.fmu.stem == "MotorGear")
 
 
 def read_points(path) -> tuple[np.ndarray, np.ndarray]:
@@ -323,18 +335,26 @@ def read_points(path) -> tuple[np.ndarray, np.ndarray]:
         try:
             if len(cells) != 2:
                 raise ValueError
-            rows.append((float(cells[0]), float(cells[1])))
+            row = (float(cells[0]), float(cells[1]))
         except ValueError:
             if first:  # a header row
                 first = False
                 continue
             raise GearInputError(f"{path}:{lineno}: expected two numbers 'theta2 [rad], ratio' "
-                                 f"but found {stripped!r}") from None
+                                 f"but found {_short(stripped)!r}") from None
         first = False
+        if not all(map(math.isfinite, row)):
+            raise GearInputError(f"{path}:{lineno}: expected two finite numbers 'theta2 [rad], "
+                                 f"ratio' but found {_short(stripped)!r}")
+        rows.append(row)
     if not rows:
         raise GearInputError(f"{path}: no points (expected rows 'theta2 [rad], ratio')")
     table = np.array(rows, dtype=float)
     return table[:, 0], table[:, 1]
+
+
+def _short(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def law_from_points(path, centre_distance: float = DEFAULT_CENTRE_DISTANCE,
@@ -373,6 +393,33 @@ def law_from_points(path, centre_distance: float = DEFAULT_CENTRE_DISTANCE,
 
 # ---------------------------------------------------------------------------------------------
 # Measurements
+
+
+def _nonfinite(tree, where=""):
+    """The first key (``r1``, ``ratio.max``) of ``tree`` holding a non-finite number, or ""."""
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            found = _nonfinite(value, f"{where}.{key}" if where else str(key))
+            if found:
+                return found
+        return ""
+    if isinstance(tree, (list, tuple)):
+        return next((f for f in (_nonfinite(v, where) for v in tree) if f), "")
+    if isinstance(tree, float | np.ndarray | np.floating) and not np.all(np.isfinite(tree)):
+        return where or "a value"
+    return ""
+
+
+def _check_finite(spec: LawSpec, tree) -> None:
+    """Raise ParameterError if the computed geometry overflowed (e.g. ``--c1 1e308``)."""
+    bad = _nonfinite(tree)
+    if not bad:
+        return
+    scalars = {k: v for k, v in spec.parameters.items() if isinstance(v, int | float)
+               and not isinstance(v, bool) and k != "gear_law" and k != "points"}
+    huge = {k: v for k, v in scalars.items() if abs(v) >= 1e10} or scalars
+    raise ParameterError(", ".join(huge), f"values whose pitch curves are finite numbers ({bad} "
+                                          f"is not)", tuple(huge.values()))
 
 
 def _theta2_at_theta1(law: GearLaw, theta1, grid: int = CONVEXITY_SAMPLES):
@@ -717,14 +764,22 @@ def export_gear(spec: LawSpec, out=DEFAULT_OUT, samples: int = DEFAULT_SAMPLES,
     ------
     NonConvexGearError
         With ``strict`` and a non-convex curve.
+    ParameterError
+        For a number of samples out of range, or a law whose curves are not finite numbers
+        (parameters so large that the geometry overflows).
     """
-    if int(samples) < 2:
-        raise ParameterError("samples", "at least 2 points per curve", samples)
+    if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or not (
+            2 <= samples <= MAX_SAMPLES):
+        raise ParameterError("samples", f"a whole number of points per curve from 2 to "
+                                        f"{MAX_SAMPLES}", samples)
     samples = int(samples)
     law = spec.law
-    curves = pitch_curves(law, samples)
-    rep = convexity(law, max(samples, CONVEXITY_SAMPLES))
-    report = gear_report(spec, samples, curves, rep)
+    with np.errstate(all="ignore"):  # an overflow is reported below, naming the parameters
+        curves = pitch_curves(law, samples)
+        rep = convexity(law, max(samples, CONVEXITY_SAMPLES))
+        _check_finite(spec, curves)
+        report = gear_report(spec, samples, curves, rep)
+        _check_finite(spec, report)
     if strict and report["warnings"]:
         raise NonConvexGearError(report["warnings"])
     texts = {
@@ -746,7 +801,7 @@ def export_gear(spec: LawSpec, out=DEFAULT_OUT, samples: int = DEFAULT_SAMPLES,
             return lambda p: docs[name].saveas(p)
 
         verdict = "convex" if report["convex"] else "NOT convex"
-        return lambda p: plot_gear(law, p, f"{law!r}: {verdict}")
+        return lambda p: plot_gear(law, p, f"{law_label(law)}: {verdict}")
 
     out = Path(out)
     created = not out.exists()
@@ -785,7 +840,8 @@ def _parser() -> argparse.ArgumentParser:
             "The gear law is one of:\n"
             "  --scenario FILE [--instance NAME]  a MotorGear instance of a scenario (gear_law,\n"
             "                                     c1, c2, C, min_ratio, theta_max; MotorGear\n"
-            "                                     defaults where absent)\n"
+            "                                     defaults where absent), the file checked\n"
+            "                                     as 'orchestrate run' checks it\n"
             "  --c1 X --c2 Y                      the hyperbolic law N_g = c2/(c1 + theta2)\n"
             "  --points FILE.csv                  a general law: rows 'theta2 [rad], ratio'\n"
             "                                     from theta2 = 0 to the end of the slew range\n"
@@ -828,11 +884,23 @@ def _parser() -> argparse.ArgumentParser:
     o = p.add_argument_group("output")
     o.add_argument("--out", type=Path, default=DEFAULT_OUT, metavar="DIR",
                    help=f"output directory (default {DEFAULT_OUT})")
-    o.add_argument("--samples", type=int, default=DEFAULT_SAMPLES, metavar="N",
-                   help=f"points per curve, >= 2 (default {DEFAULT_SAMPLES})")
+    o.add_argument("--samples", type=_samples, default=DEFAULT_SAMPLES, metavar="N",
+                   help=f"points per curve, 2 to {MAX_SAMPLES} (default {DEFAULT_SAMPLES})")
     o.add_argument("--strict", action="store_true",
                    help="refuse (exit 1, write nothing) if either pitch curve is not convex")
     return p
+
+
+def _samples(text: str) -> int:
+    """``--samples``: a whole number from 2 to :data:`MAX_SAMPLES` (``1e3`` is accepted)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value.is_integer() and 2 <= value <= MAX_SAMPLES):
+        raise argparse.ArgumentTypeError(f"expected a whole number of points per curve from 2 "
+                                         f"to {MAX_SAMPLES} but found {_short(text)!r}")
+    return int(value)
 
 
 def _spec_from_args(p: argparse.ArgumentParser, args) -> LawSpec:
@@ -841,8 +909,6 @@ def _spec_from_args(p: argparse.ArgumentParser, args) -> LawSpec:
         p.error("--instance needs --scenario")
     if args.c2 is not None and args.c1 is None:
         p.error("--c2 needs --c1")
-    if args.samples < 2:
-        p.error(f"--samples: expected at least 2 but found {args.samples}")
     if args.scenario is not None:
         given = [k for k, v in geometry.items() if v is not None]
         if given:
@@ -870,6 +936,12 @@ def _one_line(text) -> str:
     return " ".join(str(text).split())
 
 
+def _impossible(exc: ParameterError) -> int:
+    print(f"{_PROG}: error: impossible gear law: parameter {exc.name}: expected "
+          f"{_one_line(exc.expected)} but found {_one_line(repr(exc.found))}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
     """Run ``orchestrate gear``.
 
@@ -891,15 +963,23 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help (0) or bad usage (2)
         return int(exc.code or 0)
     except ParameterError as exc:
-        print(f"{_PROG}: error: impossible gear law: parameter {exc.name}: expected "
-              f"{_one_line(exc.expected)} but found {_one_line(repr(exc.found))}",
-              file=sys.stderr)
-        return 2
+        return _impossible(exc)
     except GearInputError as exc:
         print(f"{_PROG}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except ScenarioError as exc:
+        for problem in exc.problems:
+            print(f"{_PROG}: error: {exc.source}: {problem.path}: {_one_line(problem.message)}",
+                  file=sys.stderr)
+        return 2
+    too_long = path_length_problem(absolute_path(args.out))
+    if too_long:
+        print(f"{_PROG}: error: --out: {too_long}", file=sys.stderr)
+        return 2
     try:
         result = export_gear(spec, args.out, args.samples, args.strict)
+    except ParameterError as exc:
+        return _impossible(exc)
     except NonConvexGearError as exc:
         for w in exc.warnings:
             print(f"{_PROG}: error (--strict): {w}", file=sys.stderr)

@@ -38,6 +38,39 @@ def absolute_path(p: Path) -> Path:
     return Path(os.path.abspath(p))
 
 
+def path_length_problem(p: Path) -> str:
+    """Why the file system cannot name the directory ``p`` (too long), or "".
+
+    Each component is checked against ``PC_NAME_MAX`` of the nearest existing ancestor
+    (255 where unknown), the whole path against ``PC_PATH_MAX`` (4096 where unknown).
+    """
+    anchor = Path(p.anchor or ".")
+    for parent in p.parents:
+        try:
+            if parent.is_dir():
+                anchor = parent
+                break
+        except OSError:
+            continue
+    name_max, path_max = 255, 4096
+    try:
+        name_max = os.pathconf(anchor, "PC_NAME_MAX") or name_max
+        path_max = os.pathconf(anchor, "PC_PATH_MAX") or path_max
+    except (OSError, ValueError, AttributeError):
+        pass
+    for part in p.parts:
+        size = len(os.fsencode(part))
+        if size > name_max:
+            shown = part if len(part) <= 40 else part[:37] + "..."
+            return (f"expected a directory name of at most {name_max} bytes (the file "
+                    f"system's limit) but found {shown!r}, {size} bytes long")
+    size = len(os.fsencode(str(p)))
+    if size >= path_max:
+        return (f"expected a path of less than {path_max} bytes (the file system's limit) but "
+                f"found {size} bytes")
+    return ""
+
+
 def names_a_file(fmu: str) -> bool:
     return fmu.lower().endswith(".fmu") or "/" in fmu or "\\" in fmu
 
@@ -284,17 +317,29 @@ class ScenarioChecker:
         return None
 
     def check_output_dir(self):
-        """The results directory is not a file."""
+        """The results directory is not a file and the file system can name it."""
         if not (self.ok(("output_dir",)) and self.ok(("name",))):
             return
         where = self.output_dir()
         if where is None:
             return
         p, default = where
-        if p.exists() and not p.is_dir():
+        field = ("name",) if default else ("output_dir",)
+        note = " (the default output_dir out/<name>)" if default else ""
+        msg = path_length_problem(p)
+        if msg:
+            self.add(field, msg + note)
+            return
+        try:
+            is_file = p.exists() and not p.is_dir()
+        except OSError as exc:
+            self.add(field, f"expected a directory (existing or to create) but could not "
+                            f"check {p}: {exc.strerror or exc}{note}")
+            return
+        if is_file:
             self.add(("output_dir",),
                      f"expected a directory (existing or to create) but found a file at {p}"
-                     + (" (the default output_dir out/<name>)" if default else ""))
+                     + note)
 
     def check_cases(self):
         """Each case's overrides, as instance parameters are checked."""

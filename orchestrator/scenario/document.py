@@ -9,16 +9,110 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Mapping
 from importlib import resources
 
 from .messages import did_you_mean, found_text, name_list, number_text
 
-__all__ = ["SCHEMA_FILE", "JsonObject", "load_schema", "schema_problems", "syntax_message",
-           "walk_tree"]
+__all__ = ["MAX_DEPTH", "MAX_DIGITS", "SCHEMA_FILE", "BigNumber", "JsonObject", "load_schema",
+           "parse_json", "schema_problems", "syntax_message", "too_deep", "walk_tree"]
 
 SCHEMA_FILE = "scenario.schema.json"
 """File name of the JSON Schema inside the ``orchestrator.scenario`` package."""
+
+MAX_DEPTH = 32
+"""Deepest nesting of objects and lists a scenario may have (the schema needs 6 levels)."""
+
+MAX_DIGITS = 400
+"""Longest number literal (in characters) that is converted at all; a float has 309 digits."""
+
+
+class BigNumber:
+    """A number literal too long or too large to use: kept as its text, a problem in pass 1.
+
+    Parameters
+    ----------
+    text : str
+        The literal as written (possibly thousands of digits long).
+    """
+
+    __slots__ = ("text",)
+
+    def __init__(self, text: str):
+        self.text = text
+
+    def describe(self) -> str:
+        """``a 5000-digit integer`` or ``1e400`` (short literals as written)."""
+        if len(self.text) <= 30:
+            return self.text
+        digits = sum(ch.isdigit() for ch in self.text)
+        kind = "integer" if self.text.lstrip("-").isdigit() else "number"
+        return f"a {digits}-digit {kind}"
+
+
+def _parse_int(text: str):
+    if len(text) > MAX_DIGITS:
+        return BigNumber(text)
+    value = int(text)
+    return BigNumber(text) if abs(value) > sys.float_info.max else value
+
+
+def _parse_float(text: str):
+    value = float(text)  # never raises: too large is inf, too long is fine
+    return value if math.isfinite(value) else BigNumber(text)
+
+
+def parse_json(text: str):
+    """Parse JSON text for pass 1: objects remember duplicate keys, huge numbers stay text.
+
+    Parameters
+    ----------
+    text : str
+        The document.
+
+    Returns
+    -------
+    object
+        The tree, with :class:`JsonObject` objects and :class:`BigNumber` for numbers beyond
+        the float range (or longer than :data:`MAX_DIGITS`).
+
+    Raises
+    ------
+    json.JSONDecodeError
+        A syntax error.
+    RecursionError
+        A document nested deeper than the JSON reader can follow (see :func:`too_deep`).
+    """
+    return json.loads(text, object_pairs_hook=JsonObject.from_pairs, parse_int=_parse_int,
+                      parse_float=_parse_float)
+
+
+def too_deep(text: str) -> str:
+    """The message for a document the JSON reader could not follow (line and column)."""
+    depth, in_string, escaped, line, col = 0, False, False, 1, 0
+    for ch in text:
+        col += 1
+        if ch == "\n":
+            line, col = line + 1, 0
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+            continue
+        if ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            if depth > MAX_DEPTH:
+                break
+        elif ch in "]}":
+            depth -= 1
+    return (f"expected at most {MAX_DEPTH} levels of nested objects and lists but found more "
+            f"(level {MAX_DEPTH + 1} opens at line {line}, column {col})")
 
 
 def load_schema() -> dict:
@@ -66,9 +160,23 @@ def walk_tree(x, path, problems, order, nonfinite):
     """Pass 1: record duplicate keys and non-finite numbers; return the tree as plain data.
 
     ``order`` collects each path's position in the document (to sort problems by),
-    ``nonfinite`` the paths of NaN / Infinity (whose schema errors are not repeated).
+    ``nonfinite`` the paths of NaN / Infinity, of numbers beyond the float range and of
+    values nested deeper than :data:`MAX_DEPTH` (whose schema errors are not repeated; such
+    values become None in the returned tree).
     """
     order.setdefault(path, len(order))
+    if isinstance(x, (Mapping, list, tuple)) and len(path) >= MAX_DEPTH:
+        nonfinite.add(path)
+        problems.append((path, f"expected at most {MAX_DEPTH} levels of nested objects and "
+                               f"lists but found {found_text(x)} nested deeper"))
+        return None
+    if isinstance(x, BigNumber) or (isinstance(x, int) and not isinstance(x, bool)
+                                    and abs(x) > sys.float_info.max):
+        nonfinite.add(path)
+        what = x.describe() if isinstance(x, BigNumber) else "an integer beyond the float range"
+        problems.append((path, f"expected a number between -{sys.float_info.max:.4g} and "
+                               f"{sys.float_info.max:.4g} but found {what}"))
+        return None
     if isinstance(x, Mapping):
         for key in getattr(x, "duplicates", ()):
             problems.append((path + (key,), f"duplicate key {key!r}: expected each key once in "

@@ -30,7 +30,14 @@ from pathlib import Path
 from ..errors import Problem, ScenarioError
 from ..fmu import build
 from .checks import ScenarioChecker, absolute_path
-from .document import JsonObject, load_schema, schema_problems, syntax_message, walk_tree
+from .document import (
+    load_schema,
+    parse_json,
+    schema_problems,
+    syntax_message,
+    too_deep,
+    walk_tree,
+)
 from .messages import format_path
 from .model import (
     DEFAULT_IMPLICIT,
@@ -41,7 +48,7 @@ from .model import (
     Scenario,
 )
 
-__all__ = ["load_scenario", "parse_scenario"]
+__all__ = ["load_scenario", "parse_scenario", "read_document"]
 
 
 def load_scenario(path, resolve_fmu: Callable[[str], Path] | None = None) -> Scenario:
@@ -73,11 +80,35 @@ def load_scenario(path, resolve_fmu: Callable[[str], Path] | None = None) -> Sce
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise ScenarioError(path, [Problem("$", f"expected a readable UTF-8 JSON file but "
                                                 f"could not read it: {reason}")]) from None
+    return _parse(read_document(text, path), path, resolve_fmu)
+
+
+def read_document(text: str, source):
+    """Pass 1's reading of a scenario's JSON text (duplicate keys and huge numbers kept).
+
+    Parameters
+    ----------
+    text : str
+        The JSON document.
+    source : str or Path
+        The file it came from, for the error.
+
+    Returns
+    -------
+    object
+        The parsed tree, for :func:`parse_scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        A syntax error, or a document nested too deep for the JSON reader.
+    """
     try:
-        data = json.loads(text, object_pairs_hook=JsonObject.from_pairs)
+        return parse_json(text)
     except json.JSONDecodeError as exc:
-        raise ScenarioError(path, [Problem("$", syntax_message(exc))]) from None
-    return _parse(data, path, resolve_fmu)
+        raise ScenarioError(source, [Problem("$", syntax_message(exc))]) from None
+    except RecursionError:
+        raise ScenarioError(source, [Problem("$", too_deep(text))]) from None
 
 
 def parse_scenario(data, source, resolve_fmu: Callable[[str], Path] | None = None) -> Scenario:
@@ -108,7 +139,11 @@ def parse_scenario(data, source, resolve_fmu: Callable[[str], Path] | None = Non
 
 def _parse(data, source: Path, resolve_fmu) -> Scenario:
     raw_problems, order, nonfinite = [], {}, set()
-    data = walk_tree(data, (), raw_problems, order, nonfinite)
+    try:
+        data = walk_tree(data, (), raw_problems, order, nonfinite)
+    except RecursionError:  # a cyclic tree handed to parse_scenario
+        raise ScenarioError(source, [Problem("$", "expected a tree of JSON values but found a "
+                                                  "structure that contains itself")]) from None
     root = load_schema()
     for path, msg in schema_problems(data, root):
         if path not in nonfinite:
