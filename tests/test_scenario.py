@@ -599,3 +599,18 @@ def test_run_checks_the_output_location_before_simulating(tmp_path, built_fmus, 
                  str(out), "--no-plot"]) == 2
     err = capsys.readouterr().err
     assert f"--out {out}" in err and "expected a directory" in err and "Traceback" not in err
+
+
+def test_run_refuses_an_out_whose_name_is_too_long_before_simulating(tmp_path, capsys,
+                                                                     built_fmus, monkeypatch):
+    """Issue 12 item 13: a 300-character --out is one line, exit 2 (no ENAMETOOLONG later)."""
+    import orchestrator.fmu.build
+    from orchestrator.cli import main
+
+    monkeypatch.setattr(orchestrator.fmu.build, "ensure_built",
+                        lambda model, out_dir=None: built_fmus[model])
+    out = tmp_path / ("x" * 300)
+    assert main(["run", str(ROOT / "scenarios" / "single_beam_circular.json"), "--out",
+                 str(out), "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert "at most 255 bytes" in err and "Traceback" not in err

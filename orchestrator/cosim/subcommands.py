@@ -24,6 +24,7 @@ from ..errors import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, CoSimulationErr
 from ..export.ssp import ssp_to_raw
 from ..files import atomic_write_text
 from ..scenario import ScenarioError, load_scenario, parse_scenario
+from ..scenario.checks import path_length_problem
 from ..stopping import StopRequest
 from .comparison import reference_for, run_and_compare, worst
 from .master import Master
@@ -76,6 +77,9 @@ def _start(parser: argparse.ArgumentParser, argv):
 
 def _unusable_output_dir(out: Path) -> str:
     """Why ``out`` cannot hold results ("" if it can: a directory, or creatable)."""
+    too_long = path_length_problem(out.absolute())
+    if too_long:
+        return too_long
     if out.exists():
         if not out.is_dir():
             return "expected a directory (existing or to create) but found a file"

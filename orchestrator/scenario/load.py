@@ -60,7 +60,7 @@ def load_scenario(path, resolve_fmu: Callable[[str], Path] | None = None) -> Sce
         The JSON file.
     resolve_fmu : callable, optional
         ``resolve_fmu(builtin_name) -> Path`` of the built FMU; default
-        :func:`orchestrator.build.ensure_built` (builds ``build/fmus/<Model>.fmu`` on demand).
+        :func:`orchestrator.fmu.build.ensure_built` (builds ``build/fmus/<Model>.fmu`` on demand).
         Called only if the file passes its syntax and schema checks.
 
     Returns
