@@ -17,6 +17,9 @@ keeps the FMI state machine safe:
   the process), so an impossible parameter set is logged with status fmi2Error at
   ``exitInitializationMode`` and every later ``doStep`` is refused with fmi2Discard and the same
   message;
+* the FMU's native loader (``fmus/native/slewgear_loader.c``), which every Linux host loads,
+  enforces the rest: the co-simulation state machine, value references, causality and
+  variability of every get/set, the GUID, and nothing after fmi2Fatal;
 * FMU state is the component's full state; serialised as versioned JSON (never pickle: a
   state from outside is untrusted input and must not run code), at most 1 MiB, checked
   against the component's variables before it is restored.

@@ -202,3 +202,50 @@ def test_build_without_c_compiler_warns_and_keeps_pythonfmu_binary(tmp_path, mon
         names = set(zf.namelist())
     assert "binaries/linux64/Controller.so" in names
     assert "binaries/linux64/Controller.pythonfmu.so" not in names
+
+
+def _single_plan(tmp_path, md, folder, name, extra, guid=None):
+    binary = folder / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    plan = tmp_path / "plan.txt"
+    plan.write_text(f"fmu {binary} {(folder / 'resources').as_uri()} {guid or md.guid} {name}\n"
+                    + "".join(line + "\n" for line in extra) + f"run {H!r} 3\n")
+    return plan
+
+
+def test_native_host_misuse_is_refused_with_one_error_each(host, extracted, tmp_path):
+    """Issue 12 (9, 10) without Python in the process: fmi2Error and one message, no crash."""
+    md, folder = extracted["MotorGear"]
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    plan = _single_plan(tmp_path, md, folder, "drive",
+                        [f"misuse {vr['tau']} {vr['Kt']} {vr['E']}"])
+    proc = subprocess.run([str(host), str(plan)], capture_output=True, text=True,
+                          env=_host_env(), timeout=600)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    got = [tuple(line.split()[1:]) for line in proc.stdout.splitlines()
+           if line.startswith("misuse ")]
+    refused = {"getReal-invalid-vr", "getInteger-on-real", "getReal-null-array",
+               "doStep-in-initialization", "setReal-output",
+               "setReal-fixed-parameter-stepping", "doStep-after-terminate"}
+    assert len(got) == 29, proc.stdout
+    for label, status in got:
+        assert status == ("3" if label in refused else "0"), (label, status, proc.stderr)
+    errors = [line for line in proc.stderr.splitlines()
+              if line.startswith("[drive][logStatusError][status 3]")]
+    assert len(errors) == sum(1 for label, _ in got if label in refused), proc.stderr
+    assert sum("9999" in line for line in errors) == 6
+    assert any("tau" in line and "output" in line for line in errors)
+    assert any("Kt" in line and "fixed parameter" in line for line in errors)
+    assert any("fmi2DoStep" in line and "terminated" in line for line in errors)
+
+
+def test_native_host_wrong_guid_is_refused(host, extracted, tmp_path):
+    md, folder = extracted["FlexBeam"]
+    wrong = "{00000000-0000-0000-0000-000000000000}"
+    plan = _single_plan(tmp_path, md, folder, "beam", [], guid=wrong)
+    proc = subprocess.run([str(host), str(plan)], capture_output=True, text=True,
+                          env=_host_env(), timeout=600)
+    assert proc.returncode == 3, (proc.returncode, proc.stderr)
+    errors = [line for line in proc.stderr.splitlines()
+              if line.startswith("[beam][logStatusError][status 3]")]
+    assert len(errors) == 1 and f"expected GUID {md.guid}" in errors[0] and wrong in errors[0]
+    assert "fmi2Instantiate returned NULL" in proc.stderr

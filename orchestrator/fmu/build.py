@@ -12,11 +12,16 @@ completed, and the archive rewritten deterministically:
   and ``min`` / ``max`` where a port declares its range;
 * on Linux, pythonfmu's binary moves to ``binaries/linux64/<id>.pythonfmu.so`` and the native
   loader of :mod:`orchestrator.native` (compiled here, its source in ``sources/``) takes its
-  place, so that native FMI hosts without Python load the FMU; without a C compiler the build
-  warns and keeps pythonfmu's binary alone;
+  place, so that native FMI hosts without Python load the FMU; it is compiled with the table
+  of the model's variables (``sources/slewgear_variables.h``, generated from the model
+  description), against which it checks every get/set call, and it checks the FMI 2.0
+  co-simulation state machine and the GUID; without a C compiler the build warns and keeps
+  pythonfmu's binary alone;
 * the GUID becomes a hash of the archive's content and ``generationDateAndTime`` a fixed date
   (``SOURCE_DATE_EPOCH`` if set), and zip entries are sorted with fixed timestamps, so the same
-  sources always give byte-identical FMUs.
+  sources always give byte-identical FMUs. The GUID is also written to
+  ``resources/slewgear_guid.txt`` (not hashed), where the native loader compares it with the
+  host's at ``fmi2Instantiate``.
 """
 
 from __future__ import annotations
@@ -43,7 +48,15 @@ from slewgear.components import COMPONENTS
 
 from ..errors import BuildError, NativeLoaderWarning
 from ..files import atomic_write_bytes, lock_file
-from .native import LOADER_SOURCE, compile_loader, inner_binary_name, platform_dir
+from .native import (
+    LOADER_SOURCE,
+    VARIABLES_HEADER,
+    compile_loader,
+    inner_binary_name,
+    platform_dir,
+    variables_header,
+    variables_of,
+)
 
 __all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "ensure_built",
            "default_build_dir", "main"]
@@ -51,6 +64,8 @@ __all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "ensure_built",
 REPO = Path(__file__).resolve().parents[2]
 FMU_SOURCES = REPO / "fmus"
 _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
+GUID_FILE = "resources/slewgear_guid.txt"
+"""The GUID again, where the native loader checks the host's (outside the content hash)."""
 
 
 @dataclass(frozen=True)
@@ -185,6 +200,9 @@ def _sources_mtime() -> float:
 def ensure_built(model: str, out_dir: Path | None = None) -> Path:
     """Path of a built-in FMU, building it first if it is missing or older than its sources.
 
+    A build on demand takes seconds: it is announced by one line on stderr,
+    ``building X.fmu into DIR (first use) ...`` (``sources changed`` for a rebuild).
+
     Parameters
     ----------
     model : str
@@ -209,6 +227,9 @@ def ensure_built(model: str, out_dir: Path | None = None) -> Path:
         out_dir.mkdir(parents=True, exist_ok=True)
         with _build_lock(out_dir):  # several processes starting at once build it once
             if stale():
+                why = "sources changed" if path.exists() else "first use"
+                print(f"building {spec.filename} into {out_dir} ({why}) ...", file=sys.stderr,
+                      flush=True)
                 build_fmu(spec, out_dir)
     return path
 
@@ -250,6 +271,8 @@ def _finish(fmu_bytes: bytes, component, model: str) -> bytes:
     xml = _complete_model_description(entries["modelDescription.xml"], component,
                                       content.hexdigest())
     entries["modelDescription.xml"] = xml
+    # for the native loader's GUID check; written after the hash, so it is not part of it
+    entries[GUID_FILE] = ET.fromstring(xml).get("guid").encode()
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w", compression=zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
@@ -266,7 +289,8 @@ def _add_native_loader(entries: dict, model: str) -> None:
     binary = f"binaries/{platform}/{model}.so" if platform else None
     if binary is None or binary not in entries:
         return
-    loader, why = compile_loader(model)
+    variables = variables_of(entries["modelDescription.xml"])  # value references are final
+    loader, why = compile_loader(model, variables)
     if loader is None:
         warnings.warn(f"{model}.fmu: {why}; it keeps pythonfmu's binary, which native FMI "
                       f"hosts load only with libpython preloaded (LD_PRELOAD)",
@@ -275,6 +299,7 @@ def _add_native_loader(entries: dict, model: str) -> None:
     entries[f"binaries/{platform}/{inner_binary_name(model)}"] = entries.pop(binary)
     entries[binary] = loader
     entries[f"sources/{LOADER_SOURCE.name}"] = LOADER_SOURCE.read_bytes()
+    entries[f"sources/{VARIABLES_HEADER}"] = variables_header(model, variables).encode()
 
 
 def _complete_model_description(xml: bytes, component, content_hash: str) -> bytes:

@@ -10,7 +10,8 @@ fmi2Error).
 
 from __future__ import annotations
 
-from pathlib import Path
+import zipfile
+from pathlib import Path, PurePosixPath
 
 from fmpy import extract
 from fmpy.fmi1 import FMICallException
@@ -28,7 +29,34 @@ from ..errors import CoSimulationError, FMIStatusError, FmuDescriptionError
 from ..files import private_temp_dir, sha256_file
 from .description import VariableInfo, read_description
 
-__all__ = ["FmuUnit", "InstancePool", "Slave"]
+__all__ = ["FmuUnit", "InstancePool", "Slave", "check_member_names"]
+
+
+def check_member_names(path: Path) -> None:
+    """Refuse an archive whose member names could write outside its extraction folder.
+
+    fmpy's ``extract`` raises a bare ``Exception`` for them; this names the member.
+
+    Raises
+    ------
+    CoSimulationError
+        If a member name is absolute, has a drive letter, a backslash or a ``..`` part. An
+        unreadable archive is left to the model description reader.
+    """
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return
+    for name in names:
+        parts = PurePosixPath(name).parts
+        why = ("is absolute" if name.startswith("/") or (len(name) > 1 and name[1] == ":")
+               else "contains a backslash" if "\\" in name
+               else "contains '..'" if ".." in parts else None)
+        if why:
+            raise CoSimulationError(f"{Path(path).name}: expected an FMU whose member names "
+                                    f"stay inside the archive, but member {name!r} {why}; "
+                                    f"refusing to extract it")
 
 
 class FmuUnit:
@@ -44,13 +72,15 @@ class FmuUnit:
     Raises
     ------
     CoSimulationError
-        If the file is not a usable FMI 2.0 co-simulation FMU.
+        If the file is not a usable FMI 2.0 co-simulation FMU, or a member name is unsafe
+        (:func:`check_member_names`).
     """
 
     _cache: dict[str, FmuUnit] = {}
 
     def __init__(self, path: Path):
         self.path = Path(path).resolve()
+        check_member_names(self.path)
         try:
             self.description = read_description(self.path)
         except FmuDescriptionError as exc:
@@ -185,8 +215,9 @@ class Slave:
     def recycle(self) -> bool:
         """Bring the instance back to *instantiated* for another run (fmi2Reset).
 
-        Terminates it first when it is initialised. FMI 2.0 allows fmi2Reset after
-        fmi2Terminate and after fmi2Error, never after fmi2Fatal.
+        Terminates it first when it is stepping. FMI 2.0 allows fmi2Reset in every state but
+        fatal; fmi2Terminate only after initialisation (the FMUs' loader refuses it in
+        initialisation mode).
 
         Returns
         -------
@@ -197,7 +228,7 @@ class Slave:
         if self.state in ("fatal", "closed", "new"):
             return False
         try:
-            if self.state in ("initializing", "stepping", "discarded"):
+            if self.state in ("stepping", "discarded"):
                 self.fmu.terminate()
             self.fmu.reset()
         except Exception:  # noqa: BLE001 - any failure: the caller instantiates afresh
@@ -209,7 +240,7 @@ class Slave:
     def close(self) -> None:
         """Terminate and free as the instance's state allows; never raises."""
         try:
-            if self.state in ("initializing", "stepping", "discarded"):
+            if self.state in ("stepping", "discarded"):
                 try:
                     self.fmu.terminate()
                 except Exception:  # noqa: BLE001 - clean-up goes on regardless

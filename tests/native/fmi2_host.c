@@ -15,6 +15,10 @@
  *   input VR A B W                      input VR = A + B sin(W t_k), set before each doStep
  *   output VR                           record this Real
  *   run H N                             communication step [s] and number of steps
+ *   misuse OUT PARAM INPUT              instead of the run: calls the FMI 2.0 co-simulation
+ *                                       state machine forbids (output, fixed parameter and
+ *                                       input value references given), printed as
+ *                                       "misuse LABEL STATUS" on stdout, then exit 0
  *
  * Output (stdout): "python-in-process-before-load: yes|no", then one line per communication
  * point: t_k and every recorded output of every instance, in plan order, printed with %.17g.
@@ -70,6 +74,8 @@ typedef struct {
     DoStepFn step;
     FreeFn free_;
     size_t np, nip, ni, no;
+    int misuse;
+    fmi2ValueReference mvr[3];
     fmi2ValueReference pvr[MAXV], ipvr[MAXV], ivr[MAXV], ovr[MAXV];
     int ipval[MAXV];
     double pval[MAXV], a[MAXV], b[MAXV], w[MAXV];
@@ -85,6 +91,44 @@ static void logger(void *env, const char *name, fmi2Status status, const char *c
     vfprintf(stderr, message, ap);
     va_end(ap);
     fputc('\n', stderr);
+}
+
+#define SHOW(label, call) printf("misuse %s %d\n", label, (int)(call))
+
+/* Forbidden calls, each with its status; a well-behaved FMU answers 3 (fmi2Error) and goes on. */
+static void misuse(Unit *u, ModeFn reset) {
+    const fmi2ValueReference bad = 9999;
+    double x = 1.0, y[1];
+    int k;
+    fmi2Status (*get_integer)(fmi2Component, const fmi2ValueReference *, size_t, int *) =
+        (fmi2Status(*)(fmi2Component, const fmi2ValueReference *, size_t, int *))dlsym(
+            u->lib, "fmi2GetInteger");
+    SHOW("setupExperiment", u->setup(u->c, 0, 0.0, 0.0, 0, 0.0));
+    SHOW("enterInitializationMode", u->enter(u->c));
+    for (k = 0; k < 6; ++k)
+        SHOW("getReal-invalid-vr", u->get(u->c, &bad, 1, y));
+    SHOW("getInteger-on-real", get_integer(u->c, &u->mvr[0], 1, &k));
+    SHOW("getReal-null-array", u->get(u->c, NULL, 1, y));
+    SHOW("reset", reset(u->c));
+    SHOW("setupExperiment", u->setup(u->c, 0, 0.0, 0.0, 0, 0.0));
+    SHOW("enterInitializationMode", u->enter(u->c));
+    SHOW("doStep-in-initialization", u->step(u->c, 0.0, 1e-3, 1));
+    SHOW("reset", reset(u->c));
+    SHOW("setReal-output", u->set(u->c, &u->mvr[0], 1, &x));
+    SHOW("reset", reset(u->c));
+    SHOW("setupExperiment", u->setup(u->c, 0, 0.0, 0.0, 0, 0.0));
+    SHOW("enterInitializationMode", u->enter(u->c));
+    SHOW("exitInitializationMode", u->exit_(u->c));
+    SHOW("setReal-fixed-parameter-stepping", u->set(u->c, &u->mvr[1], 1, &x));
+    SHOW("reset", reset(u->c));
+    SHOW("setupExperiment", u->setup(u->c, 0, 0.0, 0.0, 0, 0.0));
+    SHOW("enterInitializationMode", u->enter(u->c));
+    SHOW("exitInitializationMode", u->exit_(u->c));
+    SHOW("setReal-input-stepping", u->set(u->c, &u->mvr[2], 1, &x));
+    SHOW("doStep", u->step(u->c, 0.0, 1e-3, 1));
+    SHOW("terminate", u->terminate(u->c));
+    SHOW("doStep-after-terminate", u->step(u->c, 1e-3, 1e-3, 1));
+    u->free_(u->c);
 }
 
 static void *sym(Unit *u, const char *name) {
@@ -143,6 +187,9 @@ int main(int argc, char **argv) {
             u->w[u->ni++] = z;
         } else if (u && sscanf(line, "output %u", &vr) == 1 && u->no < MAXV) {
             u->ovr[u->no++] = vr;
+        } else if (u && sscanf(line, "misuse %u %u %u", &u->mvr[0], &u->mvr[1], &u->mvr[2]) ==
+                            3) {
+            u->misuse = 1;
         } else if (sscanf(line, "run %lf %zu", &h, &n) == 2) {
         } else if (line[0] != '\n' && line[0] != '#') {
             fprintf(stderr, "bad plan line: %s", line);
@@ -177,6 +224,10 @@ int main(int argc, char **argv) {
         if (u->c == NULL) {
             fprintf(stderr, "%s: fmi2Instantiate returned NULL\n", u->name);
             return 3;
+        }
+        if (u->misuse) {
+            misuse(u, (ModeFn)sym(u, "fmi2Reset"));
+            return 0;
         }
         if (u->np)
             check(u, "fmi2SetReal (parameters)", u->set(u->c, u->pvr, u->np, u->pval));
