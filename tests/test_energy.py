@@ -39,3 +39,19 @@ def test_audit_of_a_known_bond():
 def test_a_pair_without_its_speed_recorded_is_left_out():
     links = [Link(0, _var("tau", "N.m"), 1, _var("tau", "N.m"), "drive.tau", "beam.tau")]
     assert energy_audit(links, 0.1, _Result({"drive.tau": np.ones(3)})) == {}
+
+
+def test_history_plot_uses_a_log_axis_only_over_decades_and_shows_every_marker(tmp_path):
+    """Issue 12 item 24: 1.85x10^2 log ticks over a narrow range; markers under the line."""
+    from orchestrator.design.report import history_figure
+
+    narrow = [{"objective": 185.0 - i, "feasible": True} for i in range(10)]
+    wide = [{"objective": 10.0 ** -i, "feasible": i % 3 != 0} for i in range(6)]
+    for history, scale in ((narrow, "linear"), (wide, "log")):
+        fig = history_figure(history, "t")
+        ax = fig.axes[0]
+        assert ax.get_yscale() == scale
+        line = next(ln for ln in ax.lines if ln.get_label() == "best feasible")
+        markers = [ln for ln in ax.lines if ln.get_label() in ("feasible", "infeasible")]
+        assert all(m.get_zorder() > line.get_zorder() for m in markers)
+        fig.savefig(tmp_path / f"{scale}.png")

@@ -125,26 +125,41 @@ def _md_table(rows: list[dict]) -> str:
 
 
 def _plot_history(path: Path, history: list[dict], title: str) -> None:
+    fig = history_figure(history, title)
+    _save(fig, path)
+    headless_pyplot().close(fig)
 
+
+def history_figure(history: list[dict], title: str):
+    """The objective of every evaluation and the best feasible one so far.
+
+    A log axis only when the values span more than a decade (else plain numbers, no offset);
+    the evaluations are drawn above the best-so-far line, so none hides under it.
+    """
     plt = headless_pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.6))
     ids = np.arange(len(history))
     f = np.array([h["objective"] if h["objective"] is not None else np.nan for h in history],
                  dtype=float)
     feas = np.array([h["feasible"] for h in history], dtype=bool)
-    ax.semilogy(ids[feas], f[feas], ".", ms=3, label="feasible")
-    ax.semilogy(ids[~feas], f[~feas], "x", ms=3, color="tab:red", label="infeasible")
     best = np.minimum.accumulate(np.where(feas & np.isfinite(f), f, np.inf))
     ok = np.isfinite(best)
-    ax.semilogy(ids[ok], best[ok], "-", color="k", lw=1.2, label="best feasible")
+    ax.plot(ids[ok], best[ok], "-", color="k", lw=1.0, zorder=2, label="best feasible")
+    ax.plot(ids[feas], f[feas], "o", ms=4, mfc="tab:blue", mec="white", mew=0.5, zorder=3,
+            label="feasible")
+    ax.plot(ids[~feas], f[~feas], "x", ms=5, color="tab:red", zorder=3, label="infeasible")
+    finite = f[np.isfinite(f) & (f > 0)]
+    if finite.size and finite.max() > 10 * finite.min():
+        ax.set_yscale("log")
+    else:
+        ax.ticklabel_format(axis="y", style="plain", useOffset=False)
     ax.set_xlabel("evaluation (request order)")
     ax.set_ylabel("objective")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
+    return fig
 
 
 def _save(fig, path: Path) -> None:
