@@ -171,8 +171,10 @@ def run_main(argv=None) -> int:
         "Co-simulate a scenario with the fmpy-based master and write DIR/results.csv (column "
         "'time', then 'instance.variable'), DIR/results.json (units, provenance, energy audit) "
         "and PNG plots. A scenario with 'cases' writes DIR/<case>/results.* and one overlay "
-        "plot. Exit 0 on success, 1 if the run failed (partial results marked incomplete), 2 "
-        "for a bad scenario.")
+        "plot. An explicit (jacobi, gauss-seidel) step above the loop's stability limit is "
+        "warned about before the run starts. Exit 0 on success, 1 if the run failed (partial "
+        "results marked incomplete), 2 for a bad scenario or output directory, 130 / 143 when "
+        "stopped by Ctrl-C / SIGTERM between steps (partial results marked incomplete).")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG figures")
     p.add_argument("--progress", action="store_true", help="show a progress bar (tqdm)")
     started = _start(p, argv)
