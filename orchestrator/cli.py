@@ -34,6 +34,8 @@ _COMMANDS = {
     "gear": ("orchestrator.export.gear", "main",
              "pitch curves of a gear pair: CSV, SVG, DXF, Fig 3 PNG, report"),
     "build": ("orchestrator.fmu.build", "main", "build the FMUs (see 'orchestrate build --help')"),
+    "scenarios": ("orchestrator.shipped", "scenarios_main",
+                  "list the shipped scenarios (names every SCENARIO argument accepts)"),
     "cases": ("slewgear.reference", "main",
               "simulate the seed paper's cases with the monolithic reference model "
               "(see 'orchestrate cases --help')"),
@@ -41,6 +43,18 @@ _COMMANDS = {
 """Subcommand -> (module, function ``f(argv) -> exit code``, one line of help). Each module
 owns its parser; it is imported only when its subcommand runs, so ``orchestrate --help`` and a
 mistyped command do not pay for fmpy, scipy and dask."""
+
+
+def _versions() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    parts = [f"slewgear {__version__}"]
+    for name in ("fmpy", "pythonfmu", "numpy"):
+        try:
+            parts.append(f"{name} {version(name)}")
+        except PackageNotFoundError:
+            parts.append(f"{name} (not installed)")
+    return ", ".join(parts)
 
 
 def main(argv=None) -> int:
@@ -63,7 +77,8 @@ def main(argv=None) -> int:
                     "flexible structures, as FMI 2.0 co-simulation components.",
         epilog="commands:\n" + "\n".join(f"  {k:10s} {v[2]}" for k, v in _COMMANDS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=f"slewgear {__version__}")
+    parser.add_argument("--version", action="version", version=_versions(),
+                        help="print the versions of slewgear, fmpy, pythonfmu and numpy")
     parser.add_argument("command", choices=sorted(_COMMANDS), help="what to do")
     parser.add_argument("args", nargs=argparse.REMAINDER, help="arguments of the command")
     if argv and not argv[0].startswith("-") and argv[0] not in _COMMANDS:
@@ -103,7 +118,12 @@ def entry() -> None:
 
     from .files import remove_temp_dirs
 
-    code = main()
+    try:
+        code = main()
+    except BrokenPipeError:  # `orchestrate scenarios | head`: the reader left; say nothing
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        code = 0
     remove_temp_dirs()  # os._exit skips atexit: the FMU and SSP extraction directories
     sys.stdout.flush()
     sys.stderr.flush()

@@ -13,11 +13,12 @@ ALLOWED = {
     "errors": set(),
     "files": set(),
     "stopping": {"errors"},
-    "fmu": {"errors", "files"},
-    "scenario": {"fmu", "errors", "files"},
-    "cosim": {"fmu", "scenario", "errors", "files", "stopping", "export"},
-    "design": {"cosim", "fmu", "scenario", "errors", "files", "stopping"},
-    "export": {"cosim", "fmu", "scenario", "errors", "files"},
+    "shipped": set(),
+    "fmu": {"errors", "files", "shipped"},
+    "scenario": {"fmu", "errors", "files", "shipped"},
+    "cosim": {"fmu", "scenario", "errors", "files", "stopping", "shipped", "export"},
+    "design": {"cosim", "fmu", "scenario", "errors", "files", "stopping", "shipped"},
+    "export": {"cosim", "fmu", "scenario", "errors", "files", "shipped"},
 }
 
 

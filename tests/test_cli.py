@@ -44,3 +44,31 @@ def test_an_unrelated_word_lists_the_commands(capsys):
     assert main(["xyzzy"]) == 2
     err = capsys.readouterr().err
     assert "did you mean" not in err and "expected one of run, reference" in err
+
+
+def test_version_names_the_tools(capsys):
+    """Issue 17: --version prints slewgear's version and those of fmpy, pythonfmu, numpy."""
+    assert main(["--version"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("slewgear ") and all(n in out for n in ("fmpy", "pythonfmu", "numpy"))
+
+
+def test_scenarios_lists_the_shipped_ones(capsys):
+    from orchestrator.shipped import shipped_scenarios
+
+    assert main(["scenarios"]) == 0
+    listed = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert listed == sorted(shipped_scenarios()) and "single_beam_optimal" in listed
+
+
+def test_a_shipped_scenario_is_found_by_name_from_any_directory(tmp_path, monkeypatch,
+                                                                built_fmus):
+    from orchestrator.scenario import load_scenario
+    from orchestrator.shipped import shipped_scenarios
+
+    monkeypatch.chdir(tmp_path)  # no such file here: the name means the shipped scenario
+    sc = load_scenario("single_beam_general", resolve_fmu=built_fmus.__getitem__)
+    assert sc.source == shipped_scenarios()["single_beam_general"].resolve()
+    (tmp_path / "single_beam_general.json").write_text("{}")  # a local file wins
+    with pytest.raises(Exception, match="single_beam_general.json"):
+        load_scenario("single_beam_general.json", resolve_fmu=built_fmus.__getitem__)

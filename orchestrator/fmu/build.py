@@ -48,6 +48,7 @@ from slewgear.components import COMPONENTS
 
 from ..errors import BuildError, NativeLoaderWarning
 from ..files import atomic_write_bytes, lock_file
+from ..shipped import CHECKOUT, default_fmu_dir, facades_dir
 from .native import (
     LOADER_SOURCE,
     VARIABLES_HEADER,
@@ -61,8 +62,8 @@ from .native import (
 __all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "ensure_built",
            "default_build_dir", "main"]
 
-REPO = Path(__file__).resolve().parents[2]
-FMU_SOURCES = REPO / "fmus"
+REPO = CHECKOUT
+FMU_SOURCES = facades_dir()
 _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 GUID_FILE = "resources/slewgear_guid.txt"
 """The GUID again, where the native loader checks the host's (outside the content hash)."""
@@ -95,11 +96,11 @@ FMUS = (
 def default_build_dir() -> Path:
     """Where built-in FMUs live.
 
-    ``$SLEWGEAR_FMU_DIR`` if set, else ``build/fmus`` in the checkout; ``orchestrate build``
-    writes there and scenarios naming a built-in model use it.
+    ``$SLEWGEAR_FMU_DIR`` if set, else ``build/fmus`` in a checkout, else the user's cache
+    (:func:`orchestrator.shipped.default_fmu_dir`); ``orchestrate build`` writes there and
+    scenarios naming a built-in model use it.
     """
-    env = os.environ.get("SLEWGEAR_FMU_DIR")
-    return Path(env).expanduser().resolve() if env else REPO / "build" / "fmus"
+    return default_fmu_dir()
 
 
 _BUILD_ONE = """
@@ -262,7 +263,8 @@ def build_all(out_dir: Path | None = None, models=None) -> list[Path]:
 def _finish(fmu_bytes: bytes, component, model: str) -> bytes:
     """Add the native loader, complete the model description, rewrite deterministically."""
     with zipfile.ZipFile(io.BytesIO(fmu_bytes)) as zin:
-        entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()}
+        entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()
+                   and "__pycache__/" not in i.filename and not i.filename.endswith(".pyc")}
     _add_native_loader(entries, model)
     content = hashlib.sha256()
     for name in sorted(entries):

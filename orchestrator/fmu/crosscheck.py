@@ -41,7 +41,8 @@ import slewgear
 
 from ..errors import BuildError, FmuDescriptionError
 from ..files import atomic_write_bytes, atomic_write_text
-from .build import FMUS, REPO, default_build_dir, ensure_built
+from ..shipped import default_work_dir
+from .build import FMUS, default_build_dir, ensure_built
 from .description import read_description
 
 __all__ = ["Experiment", "EXPERIMENTS", "write_crosscheck", "default_out_dir", "main"]
@@ -152,8 +153,8 @@ EXPERIMENTS: dict[str, Experiment] = {
 
 
 def default_out_dir() -> Path:
-    """Where ``orchestrate crosscheck`` writes by default: ``build/crosscheck`` in the checkout."""
-    return REPO / "build" / "crosscheck"
+    """Where ``orchestrate crosscheck`` writes by default: ``build/crosscheck``."""
+    return default_work_dir("crosscheck")
 
 
 def _literal(value: float) -> str:

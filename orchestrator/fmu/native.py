@@ -26,11 +26,13 @@ import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from ..shipped import facades_dir
+
 __all__ = ["LOADER_SOURCE", "LIBPYTHON_VARIABLE", "VARIABLES_HEADER", "build_libpython",
            "compile_loader", "inner_binary_name", "platform_dir", "variables_header",
            "variables_of"]
 
-LOADER_SOURCE = Path(__file__).resolve().parents[2] / "fmus" / "native" / "slewgear_loader.c"
+LOADER_SOURCE = facades_dir() / "native" / "slewgear_loader.c"
 """The loader's C source (one file, no dependency beyond libc, libdl and libpthread)."""
 
 VARIABLES_HEADER = "slewgear_variables.h"

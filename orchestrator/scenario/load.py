@@ -29,6 +29,7 @@ from pathlib import Path
 
 from ..errors import Problem, ScenarioError
 from ..fmu import build
+from ..shipped import resolve_scenario
 from .checks import ScenarioChecker, absolute_path
 from .document import (
     load_schema,
@@ -57,7 +58,8 @@ def load_scenario(path, resolve_fmu: Callable[[str], Path] | None = None) -> Sce
     Parameters
     ----------
     path : str or Path
-        The JSON file.
+        The JSON file, or the name of a shipped scenario (``orchestrate scenarios``) when no
+        such file exists.
     resolve_fmu : callable, optional
         ``resolve_fmu(builtin_name) -> Path`` of the built FMU; default
         :func:`orchestrator.fmu.build.ensure_built` (builds ``build/fmus/<Model>.fmu`` on demand).
@@ -73,7 +75,7 @@ def load_scenario(path, resolve_fmu: Callable[[str], Path] | None = None) -> Sce
     ScenarioError
         With every problem of the file.
     """
-    path = Path(path)
+    path = resolve_scenario(path)
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
