@@ -129,7 +129,6 @@ def versions() -> dict:
     import fmpy
     import scipy
 
-
     out = {"python": sys.version.split()[0], "platform": platform.platform(),
            "numpy": np.__version__, "scipy": scipy.__version__, "fmpy": fmpy.__version__,
            "slewgear": slewgear.__version__}

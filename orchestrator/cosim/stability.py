@@ -3,7 +3,7 @@
 A sampled (zero-order-hold) co-simulation of the slewgear loop is a discrete-time system: one
 communication step maps the components' states and held inputs ``z_k`` to ``z_{k+1}``. This
 module builds that map from the components the FMUs wrap (the same step functions, in
-process), for the two explicit schemes of :class:`~orchestrator.master.Master`:
+process), for the two explicit schemes of :class:`~orchestrator.cosim.master.Master`:
 
 ``jacobi``
     every instance takes the outputs of ``t_k`` and steps (libcosim's fixed-step algorithm);
@@ -29,9 +29,10 @@ from slewgear.assembly import closed_loop_from_components
 from slewgear.components import Component
 from slewgear.reference import simulate
 
-from ..errors import CoSimulationError
+from ..errors import CoSimulationError, FmuDescriptionError
+from ..fmu.description import read_description
 from .comparison import component_for
-from .master import Master
+from .exchange import Link, gauss_seidel_order
 
 __all__ = ["StepLimit", "explicit_step_limit", "explicit_step_warning", "stable_export_step",
            "spectral_radius"]
@@ -64,14 +65,19 @@ class _SampledLoop:
     """The one-step map of a scenario's sampled co-simulation, on the components."""
 
     def __init__(self, scenario):
-
-        graph = Master(scenario)  # reads the model descriptions; instantiates nothing
-        self.names = graph.names
-        self.order = graph.order
-        self.comps = [component_for(scenario, n) for n in self.names]
+        self.names = list(scenario.instances)
         index = {n: i for i, n in enumerate(self.names)}
         self.links = [(index[c.source], c.source_var, index[c.target], c.target_var)
                       for c in scenario.connections]
+        # the master's Gauss-Seidel order, from the model descriptions (no FMU is extracted)
+        try:
+            descriptions = [read_description(i.fmu) for i in scenario.instances.values()]
+        except FmuDescriptionError as exc:
+            raise CoSimulationError(str(exc)) from None
+        self.order = gauss_seidel_order(
+            self.names, descriptions, [Link(s, None, d, None, "", "") for s, _, d, _ in self.links],
+            strict=scenario.coupling.algorithm == "gauss-seidel")
+        self.comps = [component_for(scenario, n) for n in self.names]
         self.into = {}
         for src, svar, dst, dvar in self.links:
             self.into.setdefault(dst, []).append((src, svar, dvar))

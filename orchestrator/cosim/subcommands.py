@@ -94,14 +94,14 @@ def _unusable_output_dir(out: Path) -> str:
     return ""
 
 
-def _locked(command: str, out: Path):
-    """``(lock, created)`` on ``out`` for this command, or the exit code 2 (already printed).
+def _in_locked_dir(command: str, out: Path, work) -> int:
+    """Run ``work()`` holding the lock on ``out``; its exit code, or 2 if the lock is refused.
 
-    ``created`` is True when ``out`` did not exist before (see :func:`_unlock`).
+    A directory this command created and left empty (a refused run) is removed again.
     """
     created = not out.exists()
     try:
-        return lock_output_dir(out), created
+        lock = lock_output_dir(out)
     except BlockingIOError as exc:
         print(f"{command}: --out {out}: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -109,16 +109,16 @@ def _locked(command: str, out: Path):
         print(f"{command}: --out {out}: cannot create or lock the directory "
               f"({exc.strerror or exc})", file=sys.stderr)
         return EXIT_USAGE
-
-
-def _unlock(lock, out: Path, created: bool, code: int) -> int:
-    """Release the lock; a directory this command created and left empty goes again."""
-    lock.release()
-    if created and code == EXIT_USAGE:
-        try:
-            out.rmdir()
-        except OSError:
-            pass
+    code = EXIT_FAILURE
+    try:
+        code = work()
+    finally:
+        lock.release()
+        if created and code == EXIT_USAGE:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
     return code
 
 
@@ -182,19 +182,15 @@ def run_main(argv=None) -> int:
         return started
     args, scenario, out = started
 
-    locked = _locked("orchestrate run", out)
-    if isinstance(locked, int):
-        return locked
-    lock, created = locked
-    stop = StopRequest("after the step in flight", "orchestrate run")
-    stop.install()
-    code = EXIT_FAILURE
-    try:
-        code = _run_cases(args, scenario, out, stop)
-    finally:
-        stop.restore()
-        _unlock(lock, out, created, code)
-    return code
+    def work() -> int:
+        stop = StopRequest("after the step in flight", "orchestrate run")
+        stop.install()
+        try:
+            return _run_cases(args, scenario, out, stop)
+        finally:
+            stop.restore()
+
+    return _in_locked_dir("orchestrate run", out, work)
 
 
 def _run_cases(args, scenario, out: Path, stop) -> int:
@@ -254,16 +250,8 @@ def reference_main(argv=None) -> int:
     if isinstance(started, int):
         return started
     args, scenario, out = started
-    locked = _locked("orchestrate reference", out)
-    if isinstance(locked, int):
-        return locked
-    lock, created = locked
-    code = EXIT_FAILURE
-    try:
-        code = _reference_cases(args, scenario, out)
-    finally:
-        _unlock(lock, out, created, code)
-    return code
+    return _in_locked_dir("orchestrate reference", out,
+                          lambda: _reference_cases(args, scenario, out))
 
 
 def _reference_cases(args, scenario, out: Path) -> int:

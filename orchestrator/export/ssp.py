@@ -204,14 +204,6 @@ def _value(typed: ET.Element, what: str):
     return text
 
 
-def _member_name(name: str, path: Path) -> None:
-    """Refuse a member name that leaves the archive."""
-    pure = PurePosixPath(name)
-    if not name or pure.is_absolute() or ".." in pure.parts:
-        raise ValueError(f"{path}: the {_SLEWGEAR} annotation names {name!r}, which is not a "
-                         f"file inside the archive")
-
-
 def _json(text: str, what: str) -> dict:
     try:
         data = json.loads(text)
@@ -345,8 +337,7 @@ def _parse_ssd(root: ET.Element, path: Path) -> tuple[dict, dict, str | None]:
             continue
         scen = note.find(_q("slewgear", "Scenario"))
         if scen is not None:
-            scenario_member = scen.get("source", "")
-            _member_name(scenario_member, path)
+            scenario_member = scen.get("source", "")  # a member, checked by the caller
         elif note.text and note.text.strip():  # exports before the scenario member
             legacy = _json(note.text, f"{path}: the {_SLEWGEAR} annotation")
     raw = {"name": root.get("name"), "instances": instances, "connections": connections,

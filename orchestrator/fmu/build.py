@@ -62,7 +62,6 @@ from .native import (
 __all__ = ["FmuSpec", "FMUS", "build_fmu", "build_all", "ensure_built",
            "default_build_dir", "main"]
 
-REPO = CHECKOUT
 FMU_SOURCES = facades_dir()
 _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 GUID_FILE = "resources/slewgear_guid.txt"
@@ -185,7 +184,7 @@ def _physics_dir() -> Path:
     ``pythonfmu``) from that FMU's extracted resources; building from there bundled the
     FMU's own pythonfmu copy, which has no binaries, and wrote FMUs without them.
     """
-    checkout = REPO / "slewgear"
+    checkout = CHECKOUT / "slewgear"
     if (checkout / "__init__.py").is_file():
         return checkout
     return Path(slewgear.__file__).resolve().parent
