@@ -263,7 +263,7 @@ def test_bad_designs_are_records_never_crashes(fmu_env, tmp_path, built_fmus):
     stiff = {f"controller.G[1,{k}]": g for k, g in enumerate(table3, start=1)}
     div = run_evaluation(make_task(p2, stiff, fmu_hashes(p2.evaluation)))
     assert div["status"] == "diverged" and not div["feasible"] and div["objective"] is None
-    assert "left the finite range" in div["message"]
+    assert "beam." in div["message"]  # names the signal that blew up (master's or ours)
 
 
 def test_instance_pool_resets_instead_of_reinstantiating(fmu_env, tmp_path, built_fmus):
@@ -382,7 +382,7 @@ def test_a_worker_that_sees_another_fmu_stops_the_run(fmu_env, tmp_path, built_f
 
     p = problem_of(small_raw(tmp_path), built_fmus, tmp_path)
     hashes = dict(fmu_hashes(p.evaluation), beam="0" * 64)
-    with pytest.raises(EvaluationError, match="instance 'beam'.*same paths"):
+    with pytest.raises(EvaluationError, match="instance 'beam'.*environment fault"):
         run_evaluation(make_task(p, dict(TRUE_GAINS), hashes))
 
 

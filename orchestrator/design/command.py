@@ -21,6 +21,11 @@ Decisions
   failed are never kept.
 * An unusable ``--scheduler`` (not an address, nobody answering) is one line and exit 2; a
   file that cannot be written (a full disk) one line and exit 1.
+* A worker of ``--scheduler`` that runs another slewgear (or none) is one line naming it and
+  exit 1, before anything is written (:func:`orchestrator.design.cluster.check_workers`); an
+  evaluation that does not come back (a lost worker, a missing FMU) stops the run with exit 1
+  and is not logged. The FMUs are shipped to the workers (``docs/cluster.md``).
+* A local cluster listens on 127.0.0.1 only; ``--dashboard HOST:PORT`` moves its dashboard.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from ..errors import (
 from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
-from . import optimizer
+from . import cluster, optimizer
 from .evaluation_log import EvaluationLog
 from .problem import design_problem, resolved_raw
 from .report import optimized_scenario, simulate_case, write_report
@@ -72,6 +77,8 @@ examples:
   orchestrate optimize scenarios/single_beam_optimize.json --out out/opt1
   orchestrate optimize scenarios/single_beam_optimize.json --out out/opt1 --resume
   orchestrate optimize scenarios/two_beam_optimize.json --scheduler tcp://10.0.0.5:8786
+
+on a cluster (SLURM, Kubernetes, an SSH tunnel to a scheduler): docs/cluster.md
 """
 
 
@@ -89,11 +96,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue from DIR/evaluations.jsonl instead of refusing to touch it")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="use a running Dask scheduler (its workers need slewgear and the FMU "
-                        "files at the same paths) instead of a local cluster")
+                   help="use a running Dask scheduler instead of a local cluster; its workers "
+                        "need this slewgear installed (checked when connecting) but none of "
+                        "this machine's files: the FMUs are sent to each worker once")
     p.add_argument("--workers", type=int, metavar="N",
                    help="local cluster size (default: one worker per core); 0 evaluates in "
                         "this process without Dask")
+    p.add_argument("--dashboard", metavar="HOST:PORT",
+                   help="where the local cluster's Dask dashboard listens (default "
+                        f"{optimizer.LOCAL_DASHBOARD}: a free port on this machine only; "
+                        "'off' for none); its address is printed")
     p.add_argument("--method", choices=["SLSQP", "trust-constr", "differential_evolution"],
                    help="override optimize.algorithm.method")
     p.add_argument("--max-evaluations", type=int, metavar="N",
@@ -196,8 +208,10 @@ def _simulate_cases(client, problem, result, progress: bool) -> dict:
     else:
         from distributed import as_completed
 
-        futures = {client.submit(simulate_case, raw, src, ov, pure=False): name
-                   for name, ov in cases.items()}
+        shipment = cluster.ship(client, cluster.fmu_paths(sc))  # sent already: nothing again
+        shipped, shipped_src = cluster.portable_case(raw, src, shipment)
+        futures = {client.submit(cluster.simulate_case_shipped, shipped, shipped_src, ov,
+                                 pure=False): name for name, ov in cases.items()}
         done = ((futures[f], f.result) for f in as_completed(list(futures)))
     bar = None
     if progress:
@@ -239,7 +253,24 @@ def _problem_from(args):
         changes["max_evaluations"] = args.max_evaluations
     if args.workers is not None and args.workers < 0:
         raise _Refused(f"--workers: expected a whole number >= 0 but found {args.workers}")
+    _check_dashboard(args)
     return dataclasses.replace(problem, **changes) if changes else problem
+
+
+def _check_dashboard(args) -> None:
+    """``--dashboard`` is ``HOST:PORT`` or ``off``, and only for a local cluster."""
+    if args.dashboard is None:
+        return
+    if args.scheduler or args.workers == 0:
+        raise _Refused("--dashboard: expected a local cluster but found "
+                       + ("--scheduler (its dashboard is set where it starts: dask scheduler "
+                          "--dashboard-address)" if args.scheduler else "--workers 0"))
+    if args.dashboard == "off":
+        return
+    host, sep, port = args.dashboard.rpartition(":")
+    if not (sep and port.isdigit() and int(port) <= 65535 and " " not in host):
+        raise _Refused(f"--dashboard: expected HOST:PORT (such as 127.0.0.1:8787; port 0: a "
+                       f"free one) or off but found {args.dashboard!r}")
 
 
 def _output_of(args, problem) -> tuple[Path, Path]:
@@ -259,17 +290,34 @@ def _output_of(args, problem) -> tuple[Path, Path]:
 
 
 def _connect(args):
-    """The Dask client (None in-process), before anything is written to DIR."""
+    """The Dask client (None in-process), its workers checked, before anything is written.
+
+    Raises
+    ------
+    EvaluationError
+        A worker runs another slewgear, or none (the client is closed).
+    """
     if args.workers == 0:
         return None
+    kw = {}
+    if args.dashboard is not None:
+        kw["dashboard"] = None if args.dashboard == "off" else args.dashboard
     try:
-        return optimizer.start_client(args.scheduler, args.workers)
+        client = optimizer.start_client(args.scheduler, args.workers, **kw)
     except ValueError as exc:
         raise _Refused(f"orchestrate optimize: --scheduler: {exc}") from None
     except OSError as exc:
         where = (f"--scheduler {args.scheduler}: cannot connect" if args.scheduler
                  else "cannot start a local Dask cluster")
         raise _Refused(f"orchestrate optimize: {where} ({exc})") from None
+    try:
+        cluster.check_workers(client)
+    except BaseException:
+        _close(client)
+        raise
+    if kw.get("dashboard"):
+        print(f"dask dashboard: {client.dashboard_link}", file=sys.stderr)
+    return client
 
 
 def _search(args, problem, client, log, stop):
@@ -285,6 +333,9 @@ def _search(args, problem, client, log, stop):
                                         should_stop=stop)
         if log.records:
             print(f"resuming: {len(log.records)} evaluation(s) in {log.path}", file=sys.stderr)
+        if log.ignored:
+            print(f"resuming: {log.ignored} record(s) of evaluations that never ran (a lost "
+                  f"worker, logged by an earlier slewgear) are simulated again", file=sys.stderr)
         return optimizer.optimize(problem, evaluator)
     finally:
         if bar is not None:
@@ -382,12 +433,11 @@ def optimize_main(argv=None) -> int:
         except LogError as exc:
             raise _Refused(f"orchestrate optimize: {exc}") from None
         _write_fingerprint(out, problem)
-        try:
-            result = _search(args, problem, client, log, stop)
-        except EvaluationError as exc:
-            print(f"orchestrate optimize: {exc}", file=sys.stderr)
-            return EXIT_FAILURE
+        result = _search(args, problem, client, log, stop)
         return _report(args, problem, result, client, out)
+    except EvaluationError as exc:  # an environment fault: no record of it was written
+        print(f"orchestrate optimize: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except _Refused as exc:
         print(exc, file=sys.stderr)
         return EXIT_USAGE

@@ -21,10 +21,15 @@ Status of an evaluation
 
 None of these raises: a bad design is a record, never a crash. Only an environment fault raises
 :class:`EvaluationError`, and it is never a record (so never logged, never served from the
-cache by ``--resume``): a worker that sees a different FMU file than the client, an FMU file
-that is missing or unreadable (``build/fmus`` deleted during a run), or an evaluation scenario
-that no longer loads. A design whose parameters the FMUs refuse is ``infeasible`` only when
-every FMU file is still there; otherwise the refusal is the missing file's, not the design's.
+cache by ``--resume``): an FMU that cannot be instantiated here (``fmi2Instantiate`` fails
+before any parameter is set: a worker without the FMU's runtime), an FMU file whose sha256 is
+not the client's (rebuilt during the run,
+a damaged copy on a worker), an FMU file that is missing or unreadable (``build/fmus`` deleted
+during a run, a worker without the shipped copy), or an evaluation scenario that no longer
+loads. A design whose parameters the FMUs refuse is ``infeasible`` only when every FMU file is
+still there; otherwise the refusal is the missing file's, not the design's. On a Dask worker
+the task comes through :func:`orchestrator.design.cluster.evaluate_shipped`, which points it at
+the worker's own copies of the FMUs.
 """
 
 from __future__ import annotations
@@ -52,7 +57,7 @@ from slewgear.params import ParameterError
 
 from ..cosim.comparison import component_for
 from ..cosim.master import Master
-from ..errors import CoSimulationError, EvaluationError
+from ..errors import CoSimulationError, DivergenceError, EvaluationError
 from ..fmu.slave import FmuUnit, InstancePool
 from ..scenario import ScenarioError, parse_scenario
 from .problem import constraint_names
@@ -67,6 +72,7 @@ FEASIBILITY_TOLERANCE = 1e-9
 """Constraint values >= -this count as satisfied."""
 
 _WORKER: dict = {"scenarios": {}, "pool": None}
+_INSTANTIATE_FAILED = "fmi2Instantiate failed"  # orchestrator.fmu.slave's words for it
 
 
 def _canonical(obj) -> str:
@@ -138,8 +144,9 @@ def _check_fmus(scenario, hashes: dict) -> None:
         if hashes.get(name) not in (None, sha):
             raise EvaluationError(
                 f"worker {socket.gethostname()}:{os.getpid()}: instance {name!r}: {inst.fmu} "
-                f"has sha256 {sha[:12]}..., the client's has {hashes[name][:12]}... (workers "
-                f"need the same FMU files at the same paths)")
+                f"has sha256 {sha[:12]}..., the client's has {hashes[name][:12]}... (the file "
+                f"changed since the run started, or the copy is damaged: an environment fault, "
+                f"nothing was logged); rebuild the FMUs and run again with --resume")
 
 
 def _static_constraints(scenario, constraints) -> dict[str, float]:
@@ -228,6 +235,13 @@ def constraint_values(t, data: dict, constraints) -> dict[str, float]:
             v = np.asarray(data[c["signal"]])
             k = _index(t, c["time"]) if "time" in c else len(v) - 1
             out[c["name"]] = c["tolerance"] - abs(float(v[k]) - c["target"])
+        elif kind == "settling_time":
+            v = np.asarray(data[c["signal"]])
+            ts = settling_time(t, v, c["target"], c["band"])
+            if not np.isfinite(ts):  # outside the band at the end: later than the run, by how
+                excess = abs(float(v[-1]) - c["target"]) / (c["band"] * abs(c["target"]))
+                ts = float(t[-1]) + (excess - 1.0)  # far it still is (finite for the optimiser)
+            out[c["name"]] = c["by"] - ts
     return out
 
 
@@ -280,6 +294,14 @@ def _simulate(sc, pool, task: dict, rec: dict, values: dict) -> None:
     result = Master(sc, pool=pool).run()
     if isinstance(result.error, KeyboardInterrupt):
         raise KeyboardInterrupt  # the user's Ctrl-C / SIGTERM, not a bad design
+    if not result.complete and _INSTANTIATE_FAILED in result.message:
+        # before any parameter is set: this machine cannot run the FMU, whatever the design
+        raise EvaluationError(f"worker {socket.gethostname()}:{os.getpid()}: {result.message} "
+                              f"(an environment fault, not a result of the design: nothing "
+                              f"was logged)")
+    if isinstance(result.error, DivergenceError):  # the master stopped a blow-up early
+        rec["status"], rec["message"] = "diverged", result.message
+        return
     if not result.complete:
         rec["status"], rec["message"] = "failed", result.message
         return

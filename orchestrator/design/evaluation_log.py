@@ -15,6 +15,12 @@ string ``"key"``, an ``"objective"`` that is a number, ``null``, ``"inf"`` or ``
 program writes each key once, so a duplicate means the file was edited or two logs were
 concatenated: the log is refused rather than one of the two silently preferred (which one
 the optimiser should trust cannot be known); remove the line named to continue.
+
+A record of an evaluation that never ran, which slewgear wrote before it told environment
+faults from designs (``"status": "failed"``, a message starting ``worker failed:``, for a
+worker lost or without the FMU files), is not a result: :meth:`EvaluationLog.open` leaves it
+out of the records (``ignored`` counts them), so the design is simulated again, and the record
+that replaces it may repeat its key.
 """
 
 from __future__ import annotations
@@ -26,7 +32,14 @@ from pathlib import Path
 from ..errors import LogError
 from ..files import finite_json, from_finite_json, lock_file
 
-__all__ = ["EvaluationLog", "check_record"]
+__all__ = ["EvaluationLog", "check_record", "never_ran"]
+
+_OLD_FAULT = "worker failed: "  # how earlier versions logged a lost worker as a design
+
+
+def never_ran(rec: dict) -> bool:
+    """True for a record an earlier slewgear wrote for an evaluation that never ran."""
+    return rec.get("status") == "failed" and str(rec.get("message", "")).startswith(_OLD_FAULT)
 
 
 def _shown(line: bytes) -> str:
@@ -57,12 +70,15 @@ class EvaluationLog:
     path : Path
         ``DIR/evaluations.jsonl``.
     records : list of dict
-        Records already in the file (from :meth:`open`).
+        Records already in the file (from :meth:`open`), without those of :func:`never_ran`.
+    ignored : int
+        Records of :func:`never_ran` in the file.
     """
 
-    def __init__(self, path: Path, records: list[dict], fh):
+    def __init__(self, path: Path, records: list[dict], fh, ignored: int = 0):
         self.path = Path(path)
         self.records = records
+        self.ignored = ignored
         self._fh = fh
 
     @classmethod
@@ -101,7 +117,8 @@ class EvaluationLog:
             rec["objective"] = from_finite_json(rec.get("objective"))
             rec["constraints"] = {k: from_finite_json(v)
                                   for k, v in rec.get("constraints", {}).items()}
-        return cls(path, records, fh)
+        kept = [rec for rec in records if not never_ran(rec)]
+        return cls(path, kept, fh, ignored=len(records) - len(kept))
 
     def append(self, record: dict) -> None:
         """Write one record as a line and make it durable before returning."""
@@ -117,7 +134,7 @@ class EvaluationLog:
 
 def _read(path: Path, fh) -> list[dict]:
     """The records of the locked log ``path``; a torn last line is cut from the file."""
-    records, first_line = [], {}
+    records, seen = [], {}  # key -> (line, record) of its last line
     data = path.read_bytes()
     lines = data.split(b"\n")
     good = 0  # bytes of complete, readable lines
@@ -137,12 +154,13 @@ def _read(path: Path, fh) -> list[dict]:
         if problem:
             raise LogError(f"{path}: line {i + 1}: {problem}: {_shown(line)} (remove "
                            f"or repair the line, or choose another --out)")
-        if rec["key"] in first_line:
+        earlier = seen.get(rec["key"])
+        if earlier is not None and not never_ran(earlier[1]):  # a result, not a lost worker
             raise LogError(
                 f"{path}: line {i + 1}: the evaluation {rec['key'][:16]}... is already "
-                f"on line {first_line[rec['key']]} (a log holds each evaluation once: "
+                f"on line {earlier[0]} (a log holds each evaluation once: "
                 f"remove one of the two lines, or choose another --out)")
-        first_line[rec["key"]] = i + 1
+        seen[rec["key"]] = (i + 1, rec)
         if i == len(lines) - 1:  # complete JSON but no newline: keep, add the newline
             records.append(rec)
             good = len(data)

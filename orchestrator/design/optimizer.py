@@ -3,8 +3,15 @@
 :class:`Evaluator` turns batches of design points into evaluation records: it looks each one up
 in the cache (keyed by FMU hashes, evaluation settings and parameters; filled from the log on
 ``--resume``), submits the rest to the Dask cluster in parallel (one co-simulation per task,
-:func:`orchestrator.evaluation.evaluate`), and appends every completed one to the
-:class:`~orchestrator.evaluation_log.EvaluationLog` before the optimiser sees its value.
+:func:`orchestrator.design.cluster.evaluate_shipped`: the FMUs shipped to each worker once, no
+client path in a task), and appends every completed one to the
+:class:`~orchestrator.design.evaluation_log.EvaluationLog` before the optimiser sees its value.
+
+A task that comes back with an exception instead of a record -- a lost worker (``KilledWorker``
+once the scheduler has retried it on ``distributed.scheduler.allowed-failures`` workers), a
+closed connection, a worker without the shipped FMUs or with another slewgear -- is an
+environment fault: the run stops with :class:`~orchestrator.errors.EvaluationError` and
+nothing is logged for that design, so ``--resume`` simulates it again.
 
 :func:`optimize` runs the problem's method:
 
@@ -35,10 +42,11 @@ import numpy as np
 
 from ..errors import EvaluationError
 from ..files import sha256_file
+from . import cluster
 from .evaluation import evaluate, make_task
 
-__all__ = ["FAILED_VALUE", "BudgetExhausted", "Evaluator", "OptimizeResult", "optimize",
-           "start_client"]
+__all__ = ["FAILED_VALUE", "LOCAL_DASHBOARD", "BudgetExhausted", "Evaluator", "OptimizeResult",
+           "optimize", "start_client"]
 
 FAILED_VALUE = 1e10
 """Objective the gradient methods see for a design that could not be simulated."""
@@ -48,16 +56,27 @@ class BudgetExhausted(Exception):  # noqa: N818 - a signal, not an error
     """The evaluation budget (``algorithm.max_evaluations``) is used up."""
 
 
-def start_client(scheduler: str | None = None, workers: int | None = None):
+LOCAL_DASHBOARD = "127.0.0.1:0"
+"""Where a local cluster's dashboard listens by default: a free port, this machine only."""
+
+
+def start_client(scheduler: str | None = None, workers: int | None = None,
+                 dashboard: str | None = LOCAL_DASHBOARD):
     """A Dask client: to ``scheduler`` if given, else to a new local cluster.
+
+    A local cluster listens on 127.0.0.1 only: its scheduler, its workers and nannies, and
+    the dashboard unless ``dashboard`` says otherwise.
 
     Parameters
     ----------
     scheduler : str, optional
         Address of a running scheduler (``tcp://host:8786``). Its workers need this package
-        and the FMU files at the same paths.
+        installed (the same version, see :func:`~orchestrator.design.cluster.check_workers`);
+        the FMUs are shipped to them.
     workers : int, optional
         Local workers (processes, one thread each); default one per core.
+    dashboard : str or None
+        ``HOST:PORT`` of the local cluster's dashboard (port 0: a free one); None: none.
 
     Returns
     -------
@@ -84,7 +103,8 @@ def start_client(scheduler: str | None = None, workers: int | None = None):
                              f"{scheduler!r} ({exc})") from None
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+                           host="127.0.0.1", dashboard_address=dashboard,
+                           worker_dashboard_address=None, silence_logs=logging.ERROR)
     return Client(cluster)
 
 
@@ -105,6 +125,14 @@ def fmu_hashes(scenario) -> dict[str, str]:
                                   f"({exc.strerror or exc}); rebuild it with 'orchestrate "
                                   f"build' and run again with --resume") from None
     return out
+
+
+def _fault(key: str, exc: BaseException) -> str:
+    """The one line of an evaluation that did not come back as a record."""
+    detail = " ".join(f"{type(exc).__name__}: {exc}".split())
+    return (f"the evaluation {key[:12]}... did not complete ({detail}): an environment fault "
+            f"(a lost worker, a closed connection, a full disk), not a result of the design; "
+            f"nothing was logged for it: fix the cause and run again with --resume")
 
 
 def _value(rec) -> float:
@@ -147,6 +175,8 @@ class Evaluator:
 
     def __post_init__(self):
         self.hashes = fmu_hashes(self.problem.evaluation)
+        self.shipment = (None if self.client is None else
+                         cluster.ship(self.client, cluster.fmu_paths(self.problem.evaluation)))
         for rec in self.log.records:
             self.cache[rec["key"]] = rec
 
@@ -207,12 +237,18 @@ class Evaluator:
     def _run(self, todo) -> None:
         if self.client is None:
             for x, t in todo.values():
-                self._complete(x, t, evaluate(t))
+                try:
+                    rec = evaluate(t)
+                except OSError as exc:  # a full disk, a vanished temporary directory
+                    raise EvaluationError(_fault(t["key"], exc)) from None
+                self._complete(x, t, rec)
             return
 
         futures = {}
         for key, (x, t) in todo.items():
-            fut = self.client.submit(evaluate, t, key=f"slewgear-eval-{key[:24]}-{_time.time_ns()}",
+            fut = self.client.submit(cluster.evaluate_shipped,
+                                     cluster.portable_task(t, self.shipment),
+                                     key=f"slewgear-eval-{key[:24]}-{_time.time_ns()}",
                                      pure=False, retries=0)
             futures[fut] = (x, t)
         try:
@@ -223,6 +259,8 @@ class Evaluator:
             raise
 
     def _gather(self, futures) -> None:
+        from asyncio import CancelledError
+
         from distributed import as_completed
 
         for fut in as_completed(list(futures)):
@@ -231,10 +269,8 @@ class Evaluator:
                 rec = fut.result()
             except EvaluationError:
                 raise
-            except Exception as exc:  # noqa: BLE001 - a worker lost mid-evaluation
-                rec = {"key": t["key"], "status": "failed", "objective": None, "terms": {},
-                       "constraints": {}, "feasible": False, "wall_time": math.nan,
-                       "message": f"worker failed: {type(exc).__name__}: {exc}"}
+            except (Exception, CancelledError) as exc:  # a bad design is a record, never this
+                raise EvaluationError(_fault(t["key"], exc)) from None
             self._complete(x, t, rec)
 
     # -- what the optimisers see ---------------------------------------------------------------
