@@ -165,7 +165,7 @@ def _gear(params) -> GearLaw:
 
 
 def seed_loop(structure: str = "single", case: str = "circular", drive: str = "ideal",
-              voltage_limit: float | None = None) -> ClosedLoop:
+              voltage_limit: float | None = None, mass_matrix: str = "printed") -> ClosedLoop:
     """One of the seed's six closed loops (Section 5) with the pinned parameters.
 
     Parameters
@@ -179,6 +179,9 @@ def seed_loop(structure: str = "single", case: str = "circular", drive: str = "i
         Ideal drive (pinned; tau = E/N_g) or the DC motor of Table 1a / 4a.
     voltage_limit : float, optional
         Command saturation [V].
+    mass_matrix : {"printed", "derived", "clamped"}
+        Two-beam mass matrix (:data:`slewgear.articulated.MASS_MATRICES`); the pinned default is
+        the printed Eq 21. Ignored for the single beam.
 
     Returns
     -------
@@ -202,7 +205,7 @@ def seed_loop(structure: str = "single", case: str = "circular", drive: str = "i
         gears = (_gear(paper.SINGLE_GEARS[case]),)
         gain = paper.EQ37_G if case == "optimal" else paper.TABLE2B_G
     else:
-        s = ArticulatedBeams(BeamParams(n_modes=2))
+        s = ArticulatedBeams(BeamParams(n_modes=2), mass_matrix)
         motors = (TABLE4A_MOTOR1, TABLE4A_MOTOR2)
         gears = tuple(_gear(p) for p in paper.TWO_BEAM_GEARS[case])
         gain = paper.EQ38_G if case == "optimal" else paper.TABLE5B_G

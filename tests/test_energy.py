@@ -55,3 +55,29 @@ def test_history_plot_uses_a_log_axis_only_over_decades_and_shows_every_marker(t
         markers = [ln for ln in ax.lines if ln.get_label() in ("feasible", "infeasible")]
         assert all(m.get_zorder() > line.get_zorder() for m in markers)
         fig.savefig(tmp_path / f"{scale}.png")
+
+
+def _structure_energy_drift(structure, x0, t_end=10.0, joint_inertia=None):
+    """Largest relative change of T + V along the unforced, undamped motion."""
+    from scipy.integrate import solve_ivp
+
+    sol = solve_ivp(lambda t, x: structure.derivatives(t, x, np.zeros(structure.n_joints),
+                                                       joint_inertia),
+                    (0, t_end), x0, method="DOP853", rtol=1e-12, atol=1e-14)
+    assert sol.success
+    e = np.array([structure.energy(sol.y[:, k], joint_inertia) for k in range(sol.y.shape[1])])
+    return np.max(np.abs(e - e[0])) / e[0]
+
+
+def test_two_beam_mass_matrix_variants_conserve_energy():
+    """The derived and clamped mass matrices (their cos(theta_2) terms now include M_1[a,a]
+    and, for clamped, psi'(L) blocks) with velocity forces from the same kinetic energy:
+    T + V is constant. DOP853 at rtol 1e-12 keeps the drift near 1e-11; 1e-8 is the bound of
+    tests/test_structures.py. The printed matrix's energy is checked there."""
+    from slewgear import ArticulatedBeams, BeamParams
+
+    x0 = np.r_[0.1, 0.5, 0.01, -0.002, 0.02, 0.001, 0.3, -0.5, 0.1, 0.05, -0.2, 0.1]
+    for variant in ("derived", "clamped"):
+        ab = ArticulatedBeams(BeamParams(n_modes=2), mass_matrix=variant)
+        assert _structure_energy_drift(ab, x0) < 1e-8, variant
+        assert _structure_energy_drift(ab, x0, 3.0, np.array([0.02, 0.005])) < 1e-8, variant
