@@ -26,8 +26,8 @@ from ..files import atomic_write_text
 from ..scenario import ScenarioError, load_scenario, parse_scenario
 from ..scenario.checks import path_length_problem
 from ..stopping import StopRequest
-from .comparison import reference_for, run_and_compare, worst
-from .master import Master
+from .comparison import reference_for, worst
+from .model_exchange import make_master, run_and_compare
 from .plots import plot_results
 from .results import lock_output_dir, write_csv, write_results
 from .stability import explicit_step_warning
@@ -198,7 +198,7 @@ def _run_cases(args, scenario, out: Path, stop) -> int:
     runs, status = {}, 0
     for case, sc in _cases(scenario, args.case):
         try:
-            master = Master(sc)
+            master = make_master(sc)  # Master, or ModelExchangeMaster for "model-exchange"
         except CoSimulationError as exc:
             print(f"{args.scenario}: {exc}", file=sys.stderr)
             return 2

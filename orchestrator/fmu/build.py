@@ -373,11 +373,19 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=None,
                         help=f"output directory (default {default_build_dir()})")
     parser.add_argument("--json", action="store_true", help="print the built paths as JSON")
+    parser.add_argument("--fmi", choices=("2", "3", "all"), default="2",
+                        help="FMI version: 2 (default, co-simulation, DIR), 3 (FMI 3.0 "
+                             "co-simulation + model exchange, pythonfmu3, DIR/fmi3) or all")
     args = parser.parse_args(argv)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", NativeLoaderWarning)
-            paths = build_all(args.out, args.models or None)
+            paths = [] if args.fmi == "3" else build_all(args.out, args.models or None)
+            if args.fmi != "2":
+                from .build3 import build_all3  # pythonfmu3: needed by --fmi 3 only
+
+                paths += build_all3(None if args.out is None else args.out / "fmi3",
+                                    args.models or None)
         for w in caught:
             print(f"orchestrate build: warning: {w.message}", file=sys.stderr)
     except ValueError as exc:
