@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = ["EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE", "EXIT_INTERRUPTED", "EXIT_TERMINATED",
-           "STATUS", "BuildError", "CoSimulationError", "EvaluationError", "FMIStatusError",
-           "FmuDescriptionError", "GearInputError", "LogError", "NativeLoaderWarning",
+           "STATUS", "BuildError", "CoSimulationError", "DivergenceError", "EvaluationError",
+           "FMIStatusError", "FmuDescriptionError", "GearInputError", "LogError",
+           "NativeLoaderWarning",
            "NonConvexGearError", "Problem", "ScenarioError"]
 
 EXIT_OK = 0
@@ -92,6 +93,27 @@ class NativeLoaderWarning(UserWarning):
 
 class CoSimulationError(RuntimeError):
     """A co-simulation that cannot go on; the message says where and why."""
+
+
+class DivergenceError(CoSimulationError):
+    """A recorded output left the finite range: the run diverged (never a complete result).
+
+    Attributes
+    ----------
+    reference : str
+        ``"instance.variable"`` of the first offending output.
+    time : float
+        Communication point where it was seen [s].
+    value : float
+        Its value there.
+    """
+
+    def __init__(self, reference: str, time: float, value: float, limit: float):
+        self.reference, self.time, self.value, self.limit = reference, time, value, limit
+        instance = reference.split(".", 1)[0]
+        super().__init__(f"the run diverged: {reference} = {value:.6g} at t = {time:.9g} s "
+                         f"(instance {instance!r}; a recorded output beyond +/-{limit:g} or "
+                         f"not finite ends the run)")
 
 
 class FMIStatusError(CoSimulationError):

@@ -97,8 +97,7 @@ def component_signals(beam, drives, controller, X: np.ndarray) -> dict[str, np.n
             rows.setdefault(f"{prefix}:{name}", []).append(value)
 
     for k in range(X.shape[1]):
-        beam.x = X[:, k].copy()
-        beam._update_outputs()
+        beam.put_state(X[:, k])
         put("beam", beam)
         for name in controller.state_names:
             controller.set(name, beam.values[name] if name in beam.values else 0.0)

@@ -22,6 +22,9 @@ from .params import BeamParams
 
 __all__ = ["Structure", "SingleBeam"]
 
+_TRANSITION_CACHE = 32
+"""Most (step, inertia) pairs whose exact transition a :class:`SingleBeam` keeps."""
+
 
 class Structure:
     """Common interface of :class:`SingleBeam` and :class:`~slewgear.articulated.ArticulatedBeams`.
@@ -193,6 +196,58 @@ class SingleBeam(Structure):
         b = np.zeros(2 * n)
         b[n:] = Minv[:, : self.n_joints] @ np.asarray(joint_torque, dtype=float)
         return lambda t, x: A @ x + b
+
+    def held_input_transition(self, h: float, joint_inertia=None) -> tuple[np.ndarray, np.ndarray]:
+        """Exact discretisation over a step ``h`` with the root torque held (zero-order hold).
+
+        With the torque ``tau`` constant over the step, the linear beam's state moves exactly
+        as ``x(t + h) = Phi x(t) + gamma tau`` with ``Phi = expm(A h)`` and ``gamma = int_0^h
+        expm(A s) ds b`` (one matrix exponential of the augmented system). The pair depends on
+        ``h`` and on the joint inertia only, so it is cached for the last few pairs: a
+        co-simulation with a constant reflected inertia (the ideal drive) computes it once per
+        step size.
+
+        Parameters
+        ----------
+        h : float
+            Step [s], >= 0.
+        joint_inertia : array_like, shape (1,), optional
+            Inertia added at the root [kg.m2].
+
+        Returns
+        -------
+        Phi : ndarray, shape (n_states, n_states)
+            State transition over ``h``.
+        gamma : ndarray, shape (n_states,)
+            Response to a unit root torque held over ``h`` [state units per N.m].
+
+        Examples
+        --------
+        >>> sb = SingleBeam(BeamParams(n_modes=1))
+        >>> Phi, gamma = sb.held_input_transition(0.0)
+        >>> bool(np.all(Phi == np.eye(4))) and bool(np.all(gamma == 0))
+        True
+        """
+        J = 0.0 if joint_inertia is None else float(np.asarray(joint_inertia, dtype=float)[0])
+        key = (float(h), J)
+        cache = self.__dict__.setdefault("_transitions", {})
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+        from scipy.linalg import expm
+
+        n = self.n_dof
+        Minv = np.linalg.inv(self.effective_mass_matrix(None, [J]))
+        aug = np.zeros((2 * n + 1, 2 * n + 1))
+        aug[:n, n:2 * n] = np.eye(n)
+        aug[n:2 * n, :n] = -Minv @ self.stiffness
+        aug[n:2 * n, 2 * n] = Minv[:, 0]
+        E = expm(aug * float(h))
+        pair = (E[:2 * n, :2 * n].copy(), E[:2 * n, 2 * n].copy())
+        if len(cache) >= _TRANSITION_CACHE:
+            cache.pop(next(iter(cache)))  # the oldest pair
+        cache[key] = pair
+        return pair
 
     @cached_property
     def root_effective_inertia(self) -> float:

@@ -23,14 +23,16 @@ after setting inputs gives the current values, as FMI requires of direct feedthr
 
 from __future__ import annotations
 
+import math
+import operator
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import paper
-from .articulated import ArticulatedBeams
+from .articulated import MASS_MATRICES, ArticulatedBeams
 from .beam import SingleBeam
-from .drive import drive_output
+from .drive import drive_output, drive_torque
 from .gears import (
     DEFAULT_CENTRE_DISTANCE,
     DEFAULT_MIN_RATIO,
@@ -120,14 +122,22 @@ class Component:
     Table 2b gains) is stable with a margin of 10 (the Jacobi limit is about 10 ms; the ideal
     drive needs far smaller steps, which ``orchestrate export-ssp`` computes per scenario)."""
 
+    derived_outputs: tuple[str, ...] = ()
+    """Outputs computed only when read (energy, strains): never on a step nobody reads."""
+
     def __init__(self):
         self.values = {p.name: p.start for p in self.ports}
         self._by_name = {p.name: p for p in self.ports}
+        params = [p.name for p in self.ports if p.causality == "parameter"]
+        self._parameter_tuple = (operator.itemgetter(*params) if len(params) > 1 else
+                                 (lambda v, _n=tuple(params): tuple(v[n] for n in _n)))
+        self._derived = frozenset(self.derived_outputs)
         self.x = np.zeros(0)
         self.time = 0.0
         self.initialized = False
         self._built_with = None
         self._dirty = True
+        self._derived_stale = True
 
     # -- values --------------------------------------------------------------------------
     def port(self, name: str) -> Port:
@@ -146,9 +156,14 @@ class Component:
 
     def get(self, name: str):
         """Current value of any port; outputs are brought up to date first."""
-        if self._dirty and self.initialized and self.port(name).causality == "output":
-            self._update_outputs()
-            self._dirty = False
+        if self.initialized:
+            if self._dirty and self.port(name).causality == "output":
+                self._update_outputs()
+                self._dirty = False
+                self._derived_stale = True
+            if self._derived_stale and name in self._derived:
+                self._update_derived()
+                self._derived_stale = False
         return self.values[name]
 
     def outputs(self) -> dict[str, float]:
@@ -176,22 +191,35 @@ class Component:
         self.initialized = True
         self._update_outputs()
         self._dirty = False
+        self._derived_stale = True
         return warnings
 
     def step(self, t: float, h: float) -> None:
         """Advance from ``t`` to ``t + h`` with the inputs held, then update the outputs."""
         if not self.initialized:
             raise RuntimeError(f"{self.model_name}: step before initialize")
-        if not (h >= 0 and np.isfinite(h)):
+        if not (h >= 0 and math.isfinite(h)):
             raise ValueError(f"step size: expected a finite h >= 0 but found {h!r}")
         with np.errstate(over="ignore", invalid="ignore"):  # a blow-up is reported below
             self._advance(t, h)
-            if not np.all(np.isfinite(self.x)):
+            if not math.isfinite(float(np.sum(self.x))):  # any inf or NaN (or an overflow)
                 raise FloatingPointError(f"{self.model_name}: state is not finite after the "
                                          f"step from t = {t:.9g} s")
             self.time = t + h
             self._update_outputs()
         self._dirty = False
+        self._derived_stale = True
+
+    def put_state(self, x) -> None:
+        """Move an initialised component to the state ``x`` (outputs follow; time unchanged).
+
+        For evaluating the outputs along a trajectory computed elsewhere (the monolithic
+        reference), not for stepping.
+        """
+        self.x = np.array(x, dtype=float)
+        self._update_outputs()
+        self._dirty = False
+        self._derived_stale = True
 
     def get_state(self) -> dict:
         """A deep copy of everything needed to repeat the future exactly."""
@@ -208,6 +236,7 @@ class Component:
             self._build()  # parameters differ: rebuild the model from them, keep x
             self._built_with = self._parameter_values()
         self._dirty = True
+        self._derived_stale = True
 
     def check_state(self, state) -> None:
         """Refuse a state that is not one of this component's (wrong keys, types, sizes).
@@ -239,7 +268,7 @@ class Component:
                              f"number and true or false")
 
     def _parameter_values(self) -> tuple:
-        return tuple(self.values[p.name] for p in self.ports if p.causality == "parameter")
+        return self._parameter_tuple(self.values)
 
     # -- to implement ----------------------------------------------------------------------
     def _build(self) -> list[str]:
@@ -249,6 +278,9 @@ class Component:
         pass
 
     def _update_outputs(self) -> None:
+        pass
+
+    def _update_derived(self) -> None:
         pass
 
     # -- helpers -----------------------------------------------------------------------------
@@ -321,11 +353,17 @@ class MotorGearComponent(Component):
             return []
         return [f"gear {self.gear!r} is not convex (margin {rep.margin:.4g}):\n{rep.summary()}"]
 
+    derived_outputs = ("current", "motor_angle", "motor_speed", "theta1", "N_g", "r1", "r2")
+
     def _update_outputs(self):
         v = self.values
+        tau, j = drive_torque(self.motor, self.gear, v["E"], v["theta"], v["theta_dot"])
+        v["tau"], v["J_reflected"] = float(tau), float(j)
+
+    def _update_derived(self):
+        v = self.values
         d = drive_output(self.motor, self.gear, v["E"], v["theta"], v["theta_dot"])
-        v.update(tau=float(d.torque), J_reflected=float(d.reflected_inertia),
-                 current=float(d.current), motor_angle=float(d.motor_angle),
+        v.update(current=float(d.current), motor_angle=float(d.motor_angle),
                  motor_speed=float(d.motor_speed), theta1=float(d.theta1), N_g=float(d.ratio),
                  r1=float(d.r1), r2=float(d.r2))
 
@@ -362,10 +400,18 @@ class _BeamBase(Component):
 
     structure = None
     n_joints = 1
+    torque_inputs: tuple[str, ...] = ()
+    """Input names of the joint torques, in joint order."""
+    inertia_inputs: tuple[str, ...] = ()
+    """Input names of the drive inertias added at the joints, in joint order."""
 
     def _advance(self, t, h):
-        tau = np.array([self.values[n] for n in self._tau_names])
-        J = np.array([self.values[n] for n in self._J_names])
+        tau = np.array([self.values[n] for n in self.torque_inputs])
+        J = np.array([self.values[n] for n in self.inertia_inputs])
+        if self.values.get("integrator", 1) == 0:
+            Phi, gamma = self.structure.held_input_transition(h, J)
+            self.x = Phi @ self.x + gamma * tau[0]
+            return
         n = substeps(h, self.values["max_step"])
         self.x = rk4(self.structure.held_input_derivatives(tau, J), t, self.x, h, n)
 
@@ -390,6 +436,8 @@ class FlexBeamComponent(_BeamBase):
         *_beam_property_ports(),
         _par("n_modes", "1", "number of assumed modes used (1 to 3; unused outputs stay 0)", 3,
              integer=True, lo=1, hi=3),
+        _par("integrator", "1", "step method: 0 exact for the held torque (matrix exponential), "
+             "1 RK4 substeps of at most max_step", 0, integer=True, lo=0, hi=1),
         *[_par(f"gauge_station[{g}]", "1", f"strain gauge {g} station as a fraction of L", s,
                lo=0.0, hi=1.0) for g, s in enumerate(_DEFAULT_BEAM.gauge_stations, start=1)],
         _par("theta_start", "rad", "initial root angle", 0.0),
@@ -408,14 +456,17 @@ class FlexBeamComponent(_BeamBase):
         _out("energy", "J", "mechanical energy of the beam (kinetic + strain), drive excluded"),
     )
     feedthrough = {p.name: () for p in ports if p.causality == "output"}
-    _tau_names = ("tau",)
-    _J_names = ("J_drive",)
+    derived_outputs = ("tip_deflection", "strain[1]", "strain[2]", "strain[3]", "energy")
+    torque_inputs = ("tau",)
+    inertia_inputs = ("J_drive",)
 
     def _build(self):
         self._check_common()
         m = self.values["n_modes"]
         if m not in (1, 2, 3):
             raise ParameterError("n_modes", "1, 2 or 3", m)
+        if self.values["integrator"] not in (0, 1):
+            raise ParameterError("integrator", "0 (exact) or 1 (RK4)", self.values["integrator"])
         stations = tuple(self.values[f"gauge_station[{g}]"] for g in range(1, 4))
         for g, s in enumerate(stations, start=1):
             if not 0.0 <= s <= 1.0:
@@ -430,11 +481,14 @@ class FlexBeamComponent(_BeamBase):
     def _update_outputs(self):
         s, x, v = self.structure, self.x, self.values
         m = s.n_dof - 1
-        xi = x[: s.n_dof]
         v["theta"], v["theta_dot"] = float(x[0]), float(x[s.n_dof])
         for k in range(1, 4):
             v[f"q[{k}]"] = float(x[k]) if k <= m else 0.0
             v[f"q_dot[{k}]"] = float(x[s.n_dof + k]) if k <= m else 0.0
+
+    def _update_derived(self):
+        s, x, v = self.structure, self.x, self.values
+        xi = x[: s.n_dof]
         v["tip_deflection"] = s.tip_deflection(xi)
         for g, e in enumerate(s.strains(xi), start=1):
             v[f"strain[{g}]"] = float(e)
@@ -442,7 +496,10 @@ class FlexBeamComponent(_BeamBase):
 
 
 class ArticulatedBeamComponent(_BeamBase):
-    """The articulated two-beam structure (2 modes per beam), Eq 21 mass matrix as printed."""
+    """The articulated two-beam structure (2 modes per beam), Eq 21 mass matrix as printed.
+
+    The parameter ``mass_matrix`` selects a derived variant instead (:mod:`slewgear.articulated`).
+    """
 
     model_name = "ArticulatedBeam"
     description = ("Articulated two-beam flexible structure, beam 2 clamped at beam 1's tip, 2 "
@@ -457,6 +514,9 @@ class ArticulatedBeamComponent(_BeamBase):
         *[_par(f"q_start[{k}]", "m", f"initial modal coordinate {k} (q11, q12, q21, q22)", 0.0)
           for k in range(1, 5)],
         *[_par(f"q_dot_start[{k}]", "m/s", f"initial modal rate {k}", 0.0) for k in range(1, 5)],
+        _par("mass_matrix", "1", "mass matrix: 0 as printed (Eq 21, reproduces Table 5b), 1 "
+             "derived for the relative theta_2, 2 derived with beam 2 also turned by beam 1's "
+             "tip slope", 0, integer=True, lo=0, hi=2),
         *[_in(f"tau[{j}]", "N.m", f"torque at joint {j}") for j in (1, 2)],
         *[_in(f"J_drive[{j}]", "kg.m2", f"drive inertia added at joint {j}") for j in (1, 2)],
         _out("theta[1]", "rad", "beam 1 root angle"),
@@ -473,8 +533,10 @@ class ArticulatedBeamComponent(_BeamBase):
     )
     feedthrough = {p.name: () for p in ports if p.causality == "output"}
     n_joints = 2
-    _tau_names = ("tau[1]", "tau[2]")
-    _J_names = ("J_drive[1]", "J_drive[2]")
+    derived_outputs = ("tip_deflection[1]", "tip_deflection[2]",
+                       *[f"strain[{g}]" for g in range(1, 7)], "energy")
+    torque_inputs = ("tau[1]", "tau[2]")
+    inertia_inputs = ("J_drive[1]", "J_drive[2]")
 
     def _build(self):
         self._check_common()
@@ -482,7 +544,12 @@ class ArticulatedBeamComponent(_BeamBase):
         for g, s in enumerate(stations, start=1):
             if not 0.0 <= s <= 1.0:
                 raise ParameterError(f"gauge_station[{g}]", "a fraction of L in [0, 1]", s)
-        self.structure = ArticulatedBeams(_beam_params(self.values, 2, stations))
+        variant = self.values["mass_matrix"]
+        if variant not in range(len(MASS_MATRICES)):
+            raise ParameterError("mass_matrix", "0 (printed), 1 (derived) or 2 (clamped)",
+                                 variant)
+        self.structure = ArticulatedBeams(_beam_params(self.values, 2, stations),
+                                          MASS_MATRICES[variant])
         v = self.values
         if not self.x.size:
             self.x = np.r_[[v[f"theta_start[{j}]"] for j in (1, 2)],
@@ -495,6 +562,9 @@ class ArticulatedBeamComponent(_BeamBase):
         s, x, v = self.structure, self.x, self.values
         for i, name in enumerate(s.state_names):
             v[name] = float(x[i])
+
+    def _update_derived(self):
+        s, x, v = self.structure, self.x, self.values
         xi = x[: s.n_dof]
         for j, d in enumerate(s.tip_deflections(xi), start=1):
             v[f"tip_deflection[{j}]"] = float(d)
@@ -548,15 +618,19 @@ class ControllerComponent(Component):
         ns = len(self.state_names)
         self._gain_names = [[f"G[{i},{k}]" for k in range(1, ns + 1)]
                             for i in range(1, self.n_joints + 1)]
+        self._states_of = operator.itemgetter(*self.state_names)
+        self._law = None
         return []
 
     def _update_outputs(self):
         v = self.values
-        G = np.array([[v[n] for n in row] for row in self._gain_names])
-        x = np.array([v[n] for n in self.state_names])
-        ref = np.zeros_like(x)
-        ref[: self.n_joints] = [v[n] for n in self.reference_names]
-        limit = v["E_max"] if v["E_max"] > 0 else None
+        if self._law is None:  # gains, set-points or limit changed since the last output
+            G = np.array([[v[n] for n in row] for row in self._gain_names])
+            ref = np.zeros(len(self.state_names))
+            ref[: self.n_joints] = [v[n] for n in self.reference_names]
+            self._law = (G, ref, v["E_max"] if v["E_max"] > 0 else None)
+        G, ref, limit = self._law
+        x = np.array(self._states_of(v))
         for name, e in zip(self.output_names, regulator_command(G, x, ref, limit), strict=True):
             v[name] = float(e)
 
@@ -565,6 +639,12 @@ class ControllerComponent(Component):
         super().set(name, value)
         if self.port(name).causality == "parameter":
             self._dirty = True
+            self._law = None
+
+    def set_state(self, state):
+        """Restore a state (its gains may differ from the current ones)."""
+        super().set_state(state)
+        self._law = None
 
 
 class ArticulatedControllerComponent(ControllerComponent):

@@ -324,7 +324,7 @@ def test_non_convex_gear_is_a_warning_with_its_margin(built_fmus):
 
 def test_step_failure_is_a_discard_with_a_traceback_not_fatal(built_fmus):
     s = Slave(built_fmus["FlexBeam"], "blowup")
-    s.initialize({"max_step": 1.0})  # one RK4 step of 1 s: unstable for the stiff root
+    s.initialize({"integrator": 1, "max_step": 1.0})  # one RK4 step of 1 s: unstable here
     s["tau"] = 1e6
     with pytest.raises(FMICallException) as err:
         for k in range(1000):

@@ -49,15 +49,38 @@ def test_shipped_scenarios_are_the_pinned_six():
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_shipped_scenario_with_its_coupling_matches_the_reference(tmp_path, built_fmus, name):
-    """Each scenario as shipped (8 s; implicit with step doubling at 0.2 %, or Gauss-Seidel at
-    0.1 ms for two_beam_general) keeps every recorded signal within 1 % of its reference peak.
-    The slowest tests of the suite (about 30-50 s each); the numbers are in
-    docs/performance.md."""
+    """Each scenario as shipped (8 s; implicit midpoint coupling at H = 1 ms, substeps by the
+    extrapolation estimator) keeps every recorded signal within 1 % of its reference peak, at
+    fewer than 45 FMI calls per communication step on average (measured 28-30 for the single
+    beam, 38-41 for the two beams with their two drives: a regression in the exchange or the
+    estimator shows here, not in a timing).
+
+    Two references: slewgear's monolithic one (built from the FMUs' components) and
+    ``tests/independent_reference.py`` (the scenario file read directly, the equations of
+    ``tests/derivation.py``: no component, structure or drive code of slewgear), so model and
+    coupling are checked together. Tolerances: co-simulation against either reference 1 % of
+    the reference peak (the coupling error dominates; docs/performance.md); the two references
+    against each other 1e-5 of the peak (both Radau at rtol 1e-9 / atol 1e-11: they differ by
+    the integrators' error, measured 2e-10 to 3.5e-7 of the peak, the latter drive.tau of
+    single_beam_optimal, 1.6e-11 at rtol 1e-11; a wrong term shows at the percent level). The
+    slowest tests of the suite (about 40-60 s each)."""
+    from tests import independent_reference
+
     sc = scenario(tmp_path, name, built_fmus)
     result = Master(sc).run()
     assert result.complete, result.message
-    signal, err, _ = worst_error(sc, result)
+    assert result.stats["fmi_calls_per_step"] < 45, result.stats
+    ref = reference_for(sc)
+    signal, err = worst(compare(result.t, result.data, ref.t, ref.data))
     assert err < 0.01, f"{signal}: {err:.3%}"
+    loop = independent_reference.load(ROOT / "scenarios" / f"{name}.json")
+    ind = independent_reference.simulate(loop, result.t)
+    missing = set(result.data) - set(ind)
+    assert not missing, f"not computed by the independent reference: {sorted(missing)}"
+    signal, err = worst(compare(result.t, result.data, ind["time"], ind))
+    assert err < 0.01, f"co-simulation vs independent reference: {signal}: {err:.3%}"
+    signal, err = worst(compare(ref.t, ref.data, ind["time"], ind))
+    assert err < 1e-5, f"slewgear's reference vs the independent one: {signal}: {err:.3g}"
 
 
 def test_jacobi_converges_at_first_order(tmp_path, built_fmus, monkeypatch):
@@ -371,16 +394,16 @@ def test_a_signal_stops_run_cleanly_with_partial_results(tmp_path, built_fmus, s
 
     out = tmp_path / "out"
     env = dict(os.environ, SLEWGEAR_FMU_DIR=str(next(iter(built_fmus.values())).parent))
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run",
-                             str(ROOT / "scenarios" / "single_beam_general.json"), "--out",
-                             str(out), "--no-plot"], env=env, stdout=subprocess.PIPE,
+    long_run = variant(tmp_path, "single_beam_general", experiment__stop=200.0)
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(long_run),
+                             "--out", str(out), "--no-plot"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)  # past loading and initialisation, well before the 8 s end (~30 s)
+    time.sleep(6.0)  # past loading and initialisation, long before the 200 s end (~1 min)
     proc.send_signal(getattr(signal, signame))
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err
     assert "fatal" not in err.lower() and "Traceback" not in err
     meta = json.loads((out / "results.json").read_text())
     t, data = read_csv(out / "results.csv")
-    assert meta["status"] == "incomplete" and 0 < t[-1] < 8.0
+    assert meta["status"] == "incomplete" and 0 < t[-1] < 200.0
     assert meta["stats"]["steps"] == t.size - 1

@@ -1,7 +1,7 @@
 """results.csv and results.json are one run's matching pair, or the directory reads incomplete.
 
 Project issue 12, defect 1: a kill between the two renames, a full disk, two writers into one
-``--out``. Small runs: single beam, 0.05 s at 1 ms.
+``--out``. Small runs: single beam, 0.05 s at 0.1 ms.
 """
 
 import errno
@@ -33,7 +33,7 @@ def fmu_env(built_fmus, monkeypatch):
 
 def small(tmp_path, stop=0.05, name="small.json"):
     raw = json.loads((ROOT / "scenarios" / "single_beam_circular.json").read_text())
-    raw["experiment"]["stop"] = stop
+    raw["experiment"].update(stop=stop, step=1e-4)  # explicit and stable (limit ~0.46 ms)
     raw["coupling"] = {"algorithm": "gauss-seidel"}
     raw["output_dir"] = str(tmp_path / "out")
     path = tmp_path / name
@@ -52,7 +52,7 @@ def test_results_json_carries_the_csv_checksum_and_row_count(fmu_env, tmp_path):
     t, _ = read_csv(out / "results.csv")
     assert meta["csv"] == {"file": "results.csv", "sha256": sha256_file(out / "results.csv"),
                            "rows": t.size}
-    assert t.size == 51 and check_results(out) == ""
+    assert t.size == 501 and check_results(out) == ""
     (out / "results.csv").write_text((out / "results.csv").read_text()[:-40])
     assert "sha256 differs" in check_results(out)
 
@@ -95,7 +95,7 @@ def test_sigkill_between_the_two_files_never_leaves_a_stale_complete_json(fmu_en
                            "--out", str(out), "--no-plot"], capture_output=True, timeout=300)
     assert proc.returncode == -9, proc.stderr
     t, _ = read_csv(out / "results.csv")
-    assert t.size == 31  # the new CSV is in place ...
+    assert t.size == 301  # the new CSV is in place ...
     assert not (out / "results.json").exists()  # ... and no JSON of the previous run beside it
     assert "incomplete" in check_results(out)
 

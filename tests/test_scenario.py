@@ -179,7 +179,8 @@ BAD = [
     pytest.param(_set("experiment", "stop", value="abc"), "$.experiment.stop",
                  "expected a number but found 'abc'", id="stop-not-a-number"),
     pytest.param(_set("coupling", "algorithm", value="gauss_seidel"), "$.coupling.algorithm",
-                 "expected one of 'jacobi', 'gauss-seidel', 'implicit' but found 'gauss_seidel';"
+                 "expected one of 'jacobi', 'gauss-seidel', 'implicit', 'model-exchange' but "
+                 "found 'gauss_seidel';"
                  " did you mean 'gauss-seidel'", id="algorithm-enum"),
     pytest.param(_set("coupling", "implicit", "method", value="broyden"),
                  "$.coupling.implicit.method", "expected one of 'newton', 'fixed-point'",
@@ -433,7 +434,7 @@ def test_minimal_scenario_gets_the_documented_defaults(tmp_path, resolver, monke
     c = s.coupling
     assert (s.start, c.init_sweeps) == (DEFAULT_START, DEFAULT_INIT_SWEEPS)
     assert {"max_iterations": c.max_iterations, "tolerance": c.tolerance, "method": c.method,
-            "reuse_jacobian": c.reuse_jacobian} == DEFAULT_IMPLICIT
+            "reuse_jacobian": c.reuse_jacobian, "scheme": c.scheme} == DEFAULT_IMPLICIT
     assert s.description == "" and s.cases == {} and s.reference is None and s.optimize is None
     assert s.output_dir == tmp_path / "out" / "beam_alone"
     assert s.n_steps == 100 and s.instances["beam"].parameters == {}

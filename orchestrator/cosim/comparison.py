@@ -67,8 +67,12 @@ def component_for(scenario, name):
     return comp
 
 
-def reference_for(scenario, rtol: float = 1e-9, atol: float = 1e-11) -> ReferenceRun:
+def reference_for(scenario, rtol: float = 1e-9, atol: float = 1e-11,
+                  method: str = "Radau") -> ReferenceRun:
     """Integrate the scenario's closed loop with the monolithic reference model.
+
+    ``method``, ``rtol`` and ``atol`` go to ``scipy.integrate.solve_ivp`` (the defaults are the
+    tight reference the co-simulation is checked against).
 
     Raises
     ------
@@ -85,7 +89,8 @@ def reference_for(scenario, rtol: float = 1e-9, atol: float = 1e-11) -> Referenc
     controller = component_for(scenario, roles["controller"])
     loop, x0 = closed_loop_from_components(beam, drives, controller)
     span = scenario.stop - scenario.start
-    res = simulate(loop, t_end=span, dt_out=scenario.coupling.step, x0=x0, rtol=rtol, atol=atol)
+    res = simulate(loop, t_end=span, dt_out=scenario.coupling.step, x0=x0, method=method,
+                   rtol=rtol, atol=atol)
     signals = component_signals(beam, drives, controller, res.x)
     prefix = {"beam": roles["beam"], "controller": roles["controller"]}
     prefix.update({f"drive{j + 1}": d for j, d in enumerate(roles["drives"])})

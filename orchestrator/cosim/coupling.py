@@ -29,7 +29,8 @@ import numpy as np
 
 from ..errors import CoSimulationError
 
-__all__ = ["Jacobi", "GaussSeidel", "Implicit", "StepDoubling", "coupling_for"]
+__all__ = ["Jacobi", "GaussSeidel", "Implicit", "StepDoubling", "InputExtrapolation",
+           "coupling_for"]
 
 
 class Jacobi:
@@ -54,38 +55,71 @@ class GaussSeidel:
 class Implicit:
     """Newton (or fixed-point) iteration on the coupled inputs, with rollback.
 
+    The held inputs ``u`` of a step solve ``u = W(u)``:
+
+    * ``scheme="endpoint"``: ``W(u) = Y(u)``, the outputs at the end of the step they
+      produce; the zero-order-hold analogue of backward Euler (first order, L-stable);
+    * ``scheme="midpoint"``: for a connection whose source output has no direct feedthrough
+      (a state), ``W = (y(t) + Y(u)) / 2``, the mean of its values at the two ends; for the
+      algebraic outputs ``W = Y(u)``, so the controller and the drives act on the mean state.
+      The trapezoidal analogue: second order and A-stable. After the step the algebraic
+      outputs are brought to the end state (one Gauss-Seidel pass of inputs, no step), so
+      what is recorded at ``t + h`` is consistent.
+
+    Newton starts from the held inputs of the last step extrapolated linearly, reuses its
+    Jacobian across steps of the same size, refines it by Broyden's update after every
+    iteration and recomputes it by perturbation only when convergence stalls.
+
     Parameters
     ----------
     coupling : Coupling
         The scenario's settings: ``method``, ``tolerance``, ``max_iterations``,
-        ``reuse_jacobian``.
+        ``reuse_jacobian``, ``scheme``.
     """
 
     def __init__(self, coupling):
         self.c = coupling
+        self.scheme = getattr(coupling, "scheme", "endpoint")
         self.J, self.J_h = None, None
         self.cache = {}  # one Jacobian per substep size, kept while it converges
+        self.history = []  # (time it stands for, held inputs, end time) of the last steps
+        self.last = None  # (inputs at the start, predicted and converged held inputs)
 
-    def step(self, m, t: float, h: float) -> None:
-        """One communication step of master ``m`` from ``t`` by ``h``."""
+    def step(self, m, t: float, h: float, states=None) -> None:
+        """One communication step of master ``m`` from ``t`` by ``h``.
+
+        ``states`` are saved FMU states of this very point (the caller frees them); without
+        them the step saves and frees its own.
+        """
         c = self.c
         if self.J_h != h:
             self.cache[self.J_h] = self.J
             self.J, self.J_h = self.cache.get(h), h
-        states = m.save_states()
+        own = states is None
+        if own:
+            states = m.save_states()
         try:
-            u = m.exchange.outputs(m.slaves)
-            scale = 1.0 + np.abs(u)
+            y0 = m.exchange.outputs(m.slaves)
+            scale = 1.0 + np.abs(y0)
+            midpoint = self.scheme == "midpoint"
+            w = m.exchange.state_link_weights() if midpoint else None
+            fresh = [True]  # the instances are still at the saved state
 
-            def Y(values):
-                m.restore_states(states)
+            def W(values):
+                if not fresh[0]:
+                    m.restore_states(states)
+                fresh[0] = False
                 m.exchange.set_inputs(m.slaves, values)
                 m.step_all(t, h)
-                return m.exchange.outputs(m.slaves)
+                y = m.exchange.outputs(m.slaves)
+                return (1.0 - w) * y0 + w * y if midpoint else y
 
+            u = self._predict(t, h, y0)
+            u_pred = u.copy()
             iterations, jacobians = 0, 0
+            r_prev = du = None
             while True:
-                y = Y(u)
+                y = W(u)
                 r = u - y
                 iterations += 1
                 residual = float(np.max(np.abs(r) / scale))
@@ -99,15 +133,52 @@ class Implicit:
                 if c.method == "fixed-point":
                     u = y
                     continue
+                if self.J is not None and du is not None and c.reuse_jacobian:
+                    self.J = _broyden(self.J, du, r - r_prev)
                 if self.J is None or not c.reuse_jacobian or iterations > 3:
-                    self.J = _interface_jacobian(Y, u, r)
+                    self.J = _interface_jacobian(W, u, r)
                     jacobians += 1
-                u = u - np.linalg.solve(self.J, r)
+                du = -np.linalg.solve(self.J, r)
+                r_prev = r
+                u = u + du
+            if midpoint:  # the algebraic outputs at t + h follow the end states
+                m.exchange.settle(m.slaves, m.order)
+            t_rep = t + (0.5 * h if midpoint else h)
+            self.history = (self.history or [])[-1:] + [(t_rep, u, t + h)]
+            self.last = (y0, u_pred, u)
             m.trace.append({"t": t, "h": h, "iterations": iterations, "residual": residual,
                             "jacobians": jacobians})
             m.stats["jacobians"] += jacobians
         finally:
-            m.free_states(states)
+            if own:
+                m.free_states(states)
+
+    def forget_last(self) -> None:
+        """Drop the last step from the predictor's history (it was rolled back)."""
+        self.history = self.history[:-1]
+
+    def _predict(self, t, h, y0):
+        """First guess of the held inputs: the last two extrapolated linearly, else ``y(t)``.
+
+        Held inputs stand for the end of their step (endpoint) or its middle (midpoint).
+        """
+        hist = self.history
+        if not hist or abs(hist[-1][2] - t) > 1e-12 * max(1.0, abs(t)):
+            self.history = []  # not the step right after the last one: start afresh
+            return y0.copy()
+        t_new = t + (0.5 * h if self.scheme == "midpoint" else h)
+        if len(hist) == 1:
+            return hist[-1][1].copy()
+        (ta, ua, _), (tb, ub, _) = hist[-2], hist[-1]
+        return ub + (ub - ua) * ((t_new - tb) / (tb - ta))
+
+
+def _broyden(J, du, dr) -> np.ndarray:
+    """Broyden's ("good") rank-one update of the Jacobian ``J`` after a step ``du``."""
+    denom = float(du @ du)
+    if denom == 0.0:
+        return J
+    return J + np.outer(dr - J @ du, du) / denom
 
 
 def _interface_jacobian(Y, u, r) -> np.ndarray:
@@ -178,8 +249,84 @@ class StepDoubling:
             m.free_states(states)
 
 
+class InputExtrapolation:
+    """Implicit substeps sized by the error of the extrapolated inputs (no step doubling).
+
+    Every substep's Newton iteration starts from the held inputs of the last substeps
+    extrapolated linearly; how far the converged inputs land from that guess, relative to each
+    connection's running peak, measures how fast the inputs bend -- the error of holding them
+    -- at no extra FMU call (OMSimulator's ``wc_mav`` estimates from its inputs likewise).
+    Above ``tolerance`` the substep is rolled back and halved (down to ``min_step``); far below
+    it the next substep doubles (up to the communication step, or ``max_step``). The very first
+    substep has no history, so a run starts at the smallest substep and grows out of the
+    initial transient. Substep times stay on the integer grid ``t_k + i H / 2**d``.
+
+    Parameters
+    ----------
+    inner : Implicit
+        The implicit coupling of each substep (it predicts and iterates).
+    adaptive : dict
+        ``tolerance``, ``min_step`` and optionally ``max_step`` [s].
+    """
+
+    GROW = 0.125
+    """Double the substep when the estimate is below ``GROW * tolerance`` (the local error of
+    the midpoint hold grows with the cube of the step)."""
+
+    def __init__(self, inner, adaptive: dict):
+        self.inner = inner
+        self.tol = float(adaptive["tolerance"])
+        self.min_step = float(adaptive["min_step"])
+        self.max_step = adaptive.get("max_step")
+        self.depth = None
+        self.peaks = None
+
+    def step(self, m, t: float, h: float) -> None:
+        """One communication step of master ``m`` from ``t`` by ``h``."""
+        h_max = min(h, float(self.max_step if self.max_step is not None else h))
+        d_min = max(0, math.ceil(math.log2(h / h_max) - 1e-12))
+        d_max = max(d_min, math.floor(math.log2(h / self.min_step) + 1e-12))
+        d = d_max if self.depth is None else min(max(d_min, self.depth), d_max)
+        n_fine = 2**d_max
+        i = 0
+        while i < n_fine:
+            while i % 2**(d_max - d):
+                d += 1  # a finer substep until the position is on the coarser grid again
+            states = m.save_states()
+            try:
+                while True:
+                    span = 2**(d_max - d)
+                    self.inner.step(m, t + i * h / n_fine, span * h / n_fine, states=states)
+                    err = self._estimate()
+                    if err <= self.tol or d >= d_max:
+                        break
+                    self.inner.forget_last()
+                    m.restore_states(states)
+                    m.stats["rejected"] = m.stats.get("rejected", 0) + 1
+                    d += 1
+            finally:
+                m.free_states(states)
+            i += span
+            m.stats["substeps"] = m.stats.get("substeps", 0) + 1
+            m.stats["max_depth"] = max(m.stats.get("max_depth", 0), d)
+            if err < self.GROW * self.tol and d > d_min and i % 2**(d_max - d + 1) == 0:
+                d -= 1
+        self.depth = d
+
+    def _estimate(self) -> float:
+        y0, u_pred, u = self.inner.last
+        mag = np.abs(y0)
+        self.peaks = mag if self.peaks is None else np.maximum(self.peaks, mag)
+        scale = np.maximum(self.peaks, 1e-12)
+        return float(np.max(np.abs(u - u_pred) / scale))
+
+
 def coupling_for(coupling):
     """The algorithm object of a scenario's :class:`~orchestrator.scenario.Coupling`."""
     inner = {"jacobi": Jacobi, "gauss-seidel": GaussSeidel}.get(coupling.algorithm)
     algorithm = inner() if inner is not None else Implicit(coupling)
-    return StepDoubling(algorithm, coupling.adaptive) if coupling.adaptive else algorithm
+    if not coupling.adaptive:
+        return algorithm
+    if coupling.adaptive.get("estimator", "doubling") == "extrapolation":
+        return InputExtrapolation(algorithm, coupling.adaptive)
+    return StepDoubling(algorithm, coupling.adaptive)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import CoSimulationError
+from ..fmu.slave import ValueBatch
 
 __all__ = ["Link", "Exchange", "gauss_seidel_order"]
 
@@ -70,13 +71,13 @@ def gauss_seidel_order(names, units, links, strict: bool) -> list[int]:
 
 
 def _groups(items):
-    """(instance, variable, position) -> [(instance, variables, positions)] by instance, type."""
+    """(instance, variable, position) -> [(instance, batch, positions)] by instance, type."""
     out = {}
     for inst, var, pos in items:
         vars_, poss = out.setdefault((inst, var.type), ([], []))
         vars_.append(var)
         poss.append(pos)
-    return [(inst, vars_, np.array(poss)) for (inst, _), (vars_, poss) in out.items()]
+    return [(inst, ValueBatch(vars_), np.array(poss)) for (inst, _), (vars_, poss) in out.items()]
 
 
 class Exchange:
@@ -101,6 +102,9 @@ class Exchange:
                                    units[j].variable(conn.target_var),
                                    f"{conn.source}.{conn.source_var}",
                                    f"{conn.target}.{conn.target_var}"))
+        self._state_weights = np.array(
+            [0.5 if units[k.src].description.dependencies.get(k.src_var.name, None) == []
+             else 1.0 for k in self.links])
         self.recorded = []
         for ref in scenario.outputs:
             inst, var = ref.split(".", 1)
@@ -108,27 +112,95 @@ class Exchange:
         self._sources = _groups((k.src, k.src_var, n) for n, k in enumerate(self.links))
         self._targets = _groups((k.dst, k.dst_var, n) for n, k in enumerate(self.links))
         self._record = _groups((i, v, n) for n, (i, v, _) in enumerate(self.recorded))
+        # settle(): one read per instance of everything linked from it or recorded
+        n_inst = len(names)
+        self._feeds = [units[i].has_feedthrough for i in range(n_inst)]
+        full = {i: [] for i in range(n_inst)}
+        for k in self.links:
+            if k.src_var not in full[k.src]:
+                full[k.src].append(k.src_var)
+        for i, v, _ in self.recorded:
+            if v not in full[i]:
+                full[i].append(v)
+        self._full = {}
+        for i, vars_ in full.items():
+            by_type = {}
+            for v in vars_:
+                by_type.setdefault(v.type, []).append(v)
+            self._full[i] = [(ValueBatch(vs), np.array([vars_.index(v) for v in vs], dtype=int))
+                             for vs in by_type.values()]
+        self._full_size = {i: len(vars_) for i, vars_ in full.items()}
+        self._link_at = [(k.src, full[k.src].index(k.src_var)) for k in self.links]
+        self._record_at = [(i, full[i].index(v)) for i, v, _ in self.recorded]
+        self._snapshot = None
         self._into = {}
         for dst in {k.dst for k in self.links}:
             into = [k for k in self.links if k.dst == dst]
             self._into[dst] = (_groups((k.src, k.src_var, m) for m, k in enumerate(into)),
                                _groups((k.dst, k.dst_var, m) for m, k in enumerate(into)),
                                len(into))
+        self._into_full = {}  # the same sources as positions in settle()'s reads
+        for dst, (sources, _, _) in self._into.items():
+            self._into_full[dst] = [(inst, np.array([full[inst].index(v)
+                                                     for v in batch.variables]), pos)
+                                    for inst, batch, pos in sources]
+
+    def state_link_weights(self) -> np.ndarray:
+        """0.5 for a link whose source output has no direct feedthrough, 1 for the others."""
+        return self._state_weights
 
     @staticmethod
     def _gather(slaves, plan, size) -> np.ndarray:
         values = np.empty(size)
-        for inst, vars_, pos in plan:
-            values[pos] = slaves[inst].get(vars_)
+        for inst, batch, pos in plan:
+            values[pos] = slaves[inst].read(batch)
         return values
 
-    @staticmethod
-    def _scatter(slaves, plan, values) -> None:
-        for inst, vars_, pos in plan:
-            slaves[inst].set(vars_, values[pos])
+    def _scatter(self, slaves, plan, values) -> None:
+        self._snapshot = None
+        for inst, batch, pos in plan:
+            slaves[inst].write(batch, values[pos])
+
+    def invalidate(self) -> None:
+        """Forget the values read by :meth:`settle` (an instance stepped or was restored)."""
+        self._snapshot = None
+
+    def settle(self, slaves, order) -> None:
+        """Bring the direct-feedthrough instances' inputs up to date and read every value once.
+
+        In the master's order, each instance with direct feedthrough gets its inputs from the
+        values read so far (one set per instance and type), then everything linked from or
+        recorded of each instance is read in one call per instance and type. Until an
+        instance steps, is restored or gets inputs, :meth:`outputs` and :meth:`record` answer
+        from these values without calling the FMUs.
+        """
+        read = {}
+
+        def values_of(i):
+            if i not in read:
+                row = np.empty(self._full_size[i])
+                for batch, at in self._full[i]:
+                    row[at] = slaves[i].read(batch)
+                read[i] = row
+            return read[i]
+
+        for i in order:
+            if self._feeds[i] and i in self._into:
+                sources, targets, n = self._into[i]
+                vals = np.empty(n)
+                for inst, at, pos in self._into_full[i]:
+                    vals[pos] = values_of(inst)[at]
+                for inst, batch, pos in targets:
+                    slaves[inst].write(batch, vals[pos])
+            values_of(i)
+        links = np.array([read[i][j] for i, j in self._link_at])
+        record = [read[i][j] for i, j in self._record_at]
+        self._snapshot = (links, record)
 
     def outputs(self, slaves) -> np.ndarray:
         """The source value of every link, in link order."""
+        if self._snapshot is not None:
+            return self._snapshot[0].copy()
         return self._gather(slaves, self._sources, len(self.links))
 
     def set_inputs(self, slaves, values) -> None:
@@ -148,4 +220,6 @@ class Exchange:
 
     def record(self, slaves) -> list[float]:
         """The recorded outputs, in the scenario's order."""
+        if self._snapshot is not None:
+            return list(self._snapshot[1])
         return self._gather(slaves, self._record, len(self.recorded)).tolist()

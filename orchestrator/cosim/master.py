@@ -21,13 +21,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import CoSimulationError, FMIStatusError
+from ..errors import CoSimulationError, DivergenceError, FMIStatusError
 from ..fmu.slave import FmuUnit, InstancePool, Slave
 from .coupling import coupling_for
 from .energy import energy_audit
 from .exchange import Exchange, gauss_seidel_order
 
-__all__ = ["CoSimResult", "Master", "run_scenario"]
+__all__ = ["CoSimResult", "Master", "run_scenario", "DIVERGENCE_LIMIT"]
+
+DIVERGENCE_LIMIT = 1e10
+"""A recorded output beyond this magnitude (in its SI unit), or not finite, ends the run as
+diverged: far above anything the slewgear FMUs produce (angles of radians, torques of N.m,
+voltages of V, energies of J), far below where a diverging explicit coupling ends up (1e118
+for Gauss-Seidel at 0.5 ms on ``single_beam_optimal``)."""
 
 
 @dataclass
@@ -119,9 +125,8 @@ class Master:
     # -- what the coupling algorithms use -----------------------------------------------------
     def step_one(self, i: int, t: float, h: float) -> None:
         """fmi2DoStep of instance ``i`` from ``t`` by ``h``."""
-        s = self.slaves[i]
-        s.time = t
-        s.call("doStep", t, h, True)
+        self.exchange.invalidate()
+        self.slaves[i].do_step(t, h)
         self.stats["do_step_calls"] += 1
 
     def step_all(self, t: float, h: float) -> None:
@@ -139,6 +144,7 @@ class Master:
 
     def restore_states(self, states) -> None:
         """fmi2SetFMUstate of every instance (a rollback)."""
+        self.exchange.invalidate()
         for s, st in zip(self.slaves, states, strict=True):
             s.call("setFMUstate", st)
         self.stats["rollbacks"] += 1
@@ -157,6 +163,7 @@ class Master:
         sc = self.scenario
         for name, unit, inst in zip(self.names, self.units, sc.instances.values(), strict=True):
             slave = Slave(unit, name) if self.pool is None else self.pool.acquire(unit, name)
+            slave.calls = 0  # counted per run
             self.slaves.append(slave)
             for pname, value in inst.parameters.items():
                 slave.set([unit.variable(pname)], [value])
@@ -184,6 +191,16 @@ class Master:
                                      " | ".join(errors))
             s.state = "stepping"
         self.exchange.sweep(self.slaves, self.order)
+
+    def _check_finite(self, row, t: float) -> None:
+        """Raise :class:`DivergenceError` for a recorded value beyond the limit or not finite."""
+        values = np.asarray(row, dtype=float)
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(values) <= DIVERGENCE_LIMIT)
+        if bad.any():
+            c = int(np.argmax(bad))
+            raise DivergenceError(self.exchange.recorded[c][2], t, float(values[c]),
+                                  DIVERGENCE_LIMIT)
 
     def _release(self) -> None:
         for s in self.slaves:
@@ -219,12 +236,14 @@ class Master:
             self._instantiate_and_initialize()
             times.append(t0)
             rows.append(self.record())
+            self._check_finite(rows[-1], t0)
             self.peaks = np.abs(np.array(rows[0]))
             for k in range(n):
                 self.coupling.step(self, t0 + k * H, H)  # t_k on the integer grid
                 self.stats["steps"] += 1
                 times.append(t0 + (k + 1) * H)
                 rows.append(self.record())
+                self._check_finite(rows[-1], times[-1])
                 if progress is not None:
                     progress(k + 1, n)
                 if should_stop is not None and should_stop() and k + 1 < n:
@@ -238,6 +257,8 @@ class Master:
         finally:
             self._release()
         self.stats["wall_time"] = _time.perf_counter() - start
+        self.stats["fmi_calls"] = sum(s.calls for s in self.slaves)
+        self.stats["fmi_calls_per_step"] = self.stats["fmi_calls"] / max(1, self.stats["steps"])
         recorded = self.exchange.recorded
         data = {ref: np.array([r[c] for r in rows]) for c, (_, _, ref) in enumerate(recorded)}
         units = {ref: v.unit for _, v, ref in recorded}

@@ -208,7 +208,8 @@ def constraint_names(constraints) -> list[str]:
 
 
 _OBJECTIVE_DEFAULTS = {"weight": 1.0, "scale": 1.0, "band": 0.02}
-_CONSTRAINT_DEFAULTS = {"convex": {"margin": 0.0}, "stable": {"margin": 0.0, "angles": 9}}
+_CONSTRAINT_DEFAULTS = {"convex": {"margin": 0.0}, "stable": {"margin": 0.0, "angles": 9},
+                        "settling_time": {"band": 0.02}}
 
 
 def resolved_raw(scenario: Scenario) -> tuple[dict, dict]:
@@ -481,6 +482,9 @@ class _OptimizeSection:
             elif kind == "final_angle":
                 self.signal(path + ".signal", con["signal"])
                 self.when(path, con)
+            elif kind == "settling_time":
+                self.signal(path + ".signal", con["signal"])
+                self.needs_end = True  # settled "for good": the whole run
             elif kind == "stable" and not self.scenario.reference:
                 self.add(path, "expected the scenario's 'reference' section (beam, drives, "
                                "controller roles) to linearise the closed loop, but found none")

@@ -10,9 +10,11 @@ fmi2Error).
 
 from __future__ import annotations
 
+import ctypes
 import zipfile
 from pathlib import Path, PurePosixPath
 
+import numpy as np
 from fmpy import extract
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
@@ -29,7 +31,29 @@ from ..errors import CoSimulationError, FMIStatusError, FmuDescriptionError
 from ..files import private_temp_dir, sha256_file
 from .description import VariableInfo, read_description
 
-__all__ = ["FmuUnit", "InstancePool", "Slave", "check_member_names"]
+__all__ = ["FmuUnit", "InstancePool", "Slave", "ValueBatch", "check_member_names"]
+
+
+class ValueBatch:
+    """Variables of one type read or written together, with their value references ready.
+
+    The exchange of a co-simulation builds these once and :meth:`Slave.read` /
+    :meth:`Slave.write` reuse them every step (no per-call conversion of references).
+
+    Parameters
+    ----------
+    variables : list of VariableInfo
+        Variables of one FMU, all of the same type.
+    """
+
+    __slots__ = ("variables", "type", "n", "c_vr", "c_type")
+
+    def __init__(self, variables):
+        self.variables = list(variables)
+        self.type = self.variables[0].type if self.variables else "Real"
+        self.n = len(self.variables)
+        self.c_vr = (ctypes.c_uint * self.n)(*[v.vr for v in self.variables])
+        self.c_type = ctypes.c_double * self.n
 
 
 def check_member_names(path: Path) -> None:
@@ -156,6 +180,48 @@ class Slave:
             raise CoSimulationError(f"instance {name!r}: fmi2Instantiate failed "
                                     f"({unit.path.name}): {exc}{self._errors_since(0)}") from None
         self.state = "instantiated"
+        raw = self.fmu._functions  # the checked C functions fmpy loaded (argtypes set)
+        self._get_real, self._set_real = raw["fmi2GetReal"], raw["fmi2SetReal"]
+        self._do_step = raw["fmi2DoStep"]
+        self.calls = 0  # FMI calls made through this object (statistics)
+
+    def _fail(self, function: str, status: int, mark: int):
+        self.state = {2: "discarded", 3: "error"}.get(status, "fatal")
+        detail = " | ".join(m for s, m in self.messages[mark:] if s >= 2)
+        return FMIStatusError(self.name, function, self.time, status, detail)
+
+    def read(self, batch: ValueBatch) -> np.ndarray:
+        """Values of a :class:`ValueBatch` (one ``fmi2GetReal`` for Real variables)."""
+        if batch.type != "Real":
+            return np.array(self.get(batch.variables), dtype=float)
+        self.calls += 1
+        buf = batch.c_type()
+        mark = len(self.messages)
+        status = self._get_real(self.fmu.component, batch.c_vr, batch.n, buf)
+        if status > 1:
+            raise self._fail("fmi2GetReal", status, mark) from None
+        return np.frombuffer(buf, dtype=float)
+
+    def write(self, batch: ValueBatch, values) -> None:
+        """Set a :class:`ValueBatch` to ``values`` (one ``fmi2SetReal`` for Real variables)."""
+        if batch.type != "Real":
+            self.set(batch.variables, values)
+            return
+        self.calls += 1
+        buf = batch.c_type(*[float(x) for x in values])
+        mark = len(self.messages)
+        status = self._set_real(self.fmu.component, batch.c_vr, batch.n, buf)
+        if status > 1:
+            raise self._fail("fmi2SetReal", status, mark) from None
+
+    def do_step(self, t: float, h: float) -> None:
+        """fmi2DoStep from ``t`` by ``h`` (no rollback expected), checked."""
+        self.calls += 1
+        self.time = t
+        mark = len(self.messages)
+        status = self._do_step(self.fmu.component, t, h, True)
+        if status > 1:
+            raise self._fail("fmi2DoStep", status, mark) from None
 
     def _errors_since(self, mark: int) -> str:
         errs = [m for s, m in self.messages[mark:] if s >= 2]
@@ -170,14 +236,12 @@ class Slave:
             For discard, error or fatal; the instance's state is updated first.
         """
         mark = len(self.messages)
+        self.calls += 1
         try:
             return getattr(self.fmu, function)(*args, **kwargs)
         except FMICallException as exc:
-            status = int(exc.status)
-            self.state = {2: "discarded", 3: "error"}.get(status, "fatal")
-            detail = " | ".join(m for s, m in self.messages[mark:] if s >= 2)
-            raise FMIStatusError(self.name, "fmi2" + function[0].upper() + function[1:],
-                                 self.time, status, detail) from None
+            raise self._fail("fmi2" + function[0].upper() + function[1:], int(exc.status),
+                             mark) from None
 
     def errors_logged_since(self, mark: int) -> list[str]:
         """Messages of status error or worse logged since ``mark`` (an index into messages)."""

@@ -16,6 +16,7 @@ from .model import (
     DEFAULT_START,
     DRIVE_MODEL,
     MAX_STEPS,
+    MODEL_EXCHANGE,
     N_JOINTS,
     REFERENCE_MODELS,
     STEP_TOLERANCE,
@@ -123,6 +124,7 @@ class ScenarioChecker:
         self.check_output_dir()
         self.check_cases()
         self.check_reference()
+        self.check_model_exchange()
         return self.problems
 
     def check_instances(self):
@@ -280,6 +282,12 @@ class ScenarioChecker:
                 self.add(("coupling", "adaptive", "max_step"),
                          f"expected max_step >= experiment.step = {number_text(step)} but found "
                          f"{number_text(adaptive['max_step'])}")
+            if (adaptive.get("estimator") == "extrapolation"
+                    and coupling.get("algorithm") != "implicit"):
+                self.add(("coupling", "adaptive", "estimator"),
+                         f"expected algorithm 'implicit' with the extrapolation estimator (it "
+                         f"measures the implicit iteration's inputs) but found "
+                         f"{coupling.get('algorithm')!r}; use 'doubling'")
 
     def check_outputs(self):
         """Recorded variables exist, once each (``all`` expanded)."""
@@ -363,6 +371,19 @@ class ScenarioChecker:
                     merged.update({k.partition(".")[2]: v for k, v in converted.items()
                                    if k.partition(".")[0] == inst})
                     self.check_physics(inst, merged, ("cases", cname))
+
+    def check_model_exchange(self):
+        """The model-exchange algorithm runs built-in models only (their FMI 3.0 build)."""
+        coupling = self.data.get("coupling")
+        if (not isinstance(coupling, dict) or not self.ok(("coupling",))
+                or coupling.get("algorithm") != MODEL_EXCHANGE):
+            return
+        for name, spec in self.instances.items():
+            path = ("instances", name, "fmu")
+            if isinstance(spec, dict) and self.ok(path) and names_a_file(spec["fmu"]):
+                self.add(path, f"expected a built-in model ({', '.join(builtin_models())}) for "
+                               f"coupling.algorithm {MODEL_EXCHANGE!r} (it runs their FMI 3.0 "
+                               f"Model Exchange build) but found the file {spec['fmu']!r}")
 
     def check_reference(self):
         """The reference roles name instances of the right models, one drive per joint."""

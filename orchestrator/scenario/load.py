@@ -180,8 +180,10 @@ def _build(d: dict, source: Path, c: ScenarioChecker) -> Scenario:
         init_sweeps=int(coupling.get("init_sweeps", DEFAULT_INIT_SWEEPS)),
         max_iterations=int(implicit["max_iterations"]), tolerance=float(implicit["tolerance"]),
         method=implicit["method"], reuse_jacobian=bool(implicit["reuse_jacobian"]),
-        adaptive=None if adaptive is None else {k: float(adaptive[k])
-                                                for k in ("tolerance", "min_step", "max_step")})
+        adaptive=None if adaptive is None else {
+            **{k: float(adaptive[k]) for k in ("tolerance", "min_step", "max_step")},
+            "estimator": adaptive.get("estimator", "doubling")},
+        scheme=implicit["scheme"])
     return Scenario(
         name=d["name"], description=d.get("description", ""), source=absolute_path(source),
         instances=instances, connections=tuple(c.connections),

@@ -16,7 +16,8 @@ from .variables import check_assignment
 
 __all__ = ["Instance", "Connection", "Coupling", "Scenario", "builtin_models",
            "DEFAULT_START", "DEFAULT_INIT_SWEEPS", "DEFAULT_IMPLICIT", "DEFAULT_OUTPUTS",
-           "STEP_TOLERANCE", "MAX_STEPS", "N_JOINTS", "REFERENCE_MODELS", "DRIVE_MODEL"]
+           "STEP_TOLERANCE", "MAX_STEPS", "N_JOINTS", "REFERENCE_MODELS", "DRIVE_MODEL",
+           "MODEL_EXCHANGE", "DEFAULT_MODEL_EXCHANGE"]
 
 DEFAULT_START = 0.0
 """Default ``experiment.start`` [s]."""
@@ -25,7 +26,7 @@ DEFAULT_INIT_SWEEPS = 10
 """Default ``coupling.init_sweeps``."""
 
 DEFAULT_IMPLICIT = {"max_iterations": 20, "tolerance": 1e-9, "method": "newton",
-                    "reuse_jacobian": True}
+                    "reuse_jacobian": True, "scheme": "endpoint"}
 """Defaults of ``coupling.implicit``."""
 
 DEFAULT_OUTPUTS = "all"
@@ -46,6 +47,12 @@ REFERENCE_MODELS = {"single": {"beam": "FlexBeam", "controller": "Controller"},
 
 DRIVE_MODEL = "MotorGear"
 """Model identifier expected of every reference drive."""
+
+MODEL_EXCHANGE = "model-exchange"
+"""The ``coupling.algorithm`` that integrates the FMI 3.0 Model Exchange FMUs as one ODE."""
+
+DEFAULT_MODEL_EXCHANGE = {"method": "LSODA", "rtol": 1e-6, "atol": 1e-8, "jacobian": "auto"}
+"""Defaults of ``coupling.model_exchange`` (``atol`` is scaled by each state's nominal)."""
 
 @dataclass(frozen=True)
 class Instance:
@@ -96,8 +103,8 @@ class Coupling:
 
     Attributes
     ----------
-    algorithm : {"jacobi", "gauss-seidel", "implicit"}
-        Coupling scheme.
+    algorithm : {"jacobi", "gauss-seidel", "implicit", "model-exchange"}
+        Coupling scheme (``model-exchange``: see :attr:`Scenario.model_exchange`).
     step : float
         Communication step H [s] (``experiment.step``; the initial step when adaptive).
     init_sweeps : int
@@ -111,7 +118,12 @@ class Coupling:
     reuse_jacobian : bool
         Implicit coupling: keep the Newton Jacobian from step to step.
     adaptive : dict or None
-        ``{"tolerance", "min_step", "max_step"}`` (floats) or None for a fixed step.
+        ``{"tolerance", "min_step", "max_step"}`` (floats) and ``"estimator"``
+        (``"doubling"`` or ``"extrapolation"``), or None for a fixed step.
+    scheme : {"endpoint", "midpoint"}
+        Implicit coupling: the held inputs are the end values (first order) or, for
+        connections from outputs without direct feedthrough, the mean of start and end values
+        (second order).
     """
 
     algorithm: str
@@ -122,6 +134,7 @@ class Coupling:
     method: str
     reuse_jacobian: bool
     adaptive: dict | None
+    scheme: str = "endpoint"
 
 
 @dataclass(frozen=True)
@@ -172,6 +185,12 @@ class Scenario:
     reference: dict | None
     optimize: dict | None
     raw: dict
+
+    @property
+    def model_exchange(self) -> dict:
+        """``coupling.model_exchange`` with its defaults (:data:`DEFAULT_MODEL_EXCHANGE`)."""
+        coupling = self.raw.get("coupling") or {}
+        return {**DEFAULT_MODEL_EXCHANGE, **(coupling.get("model_exchange") or {})}
 
     @property
     def n_steps(self) -> int:
