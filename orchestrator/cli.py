@@ -27,6 +27,8 @@ _COMMANDS = {
                     "error against the reference as the step is halved"),
     "optimize": ("orchestrator.design.command", "optimize_main",
                  "integrated design: tune FMU parameters by co-simulation on Dask"),
+    "study": ("orchestrator.study.command", "study_main",
+              "design study: Pareto fronts of vibration against slew time per design family"),
     "export-ssp": ("orchestrator.export.ssp", "main",
                    "export a scenario as an SSP 1.0 package (FMUs inside)"),
     "crosscheck": ("orchestrator.fmu.crosscheck", "main",

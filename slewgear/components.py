@@ -36,6 +36,8 @@ from .drive import drive_output, drive_torque
 from .gears import (
     DEFAULT_CENTRE_DISTANCE,
     DEFAULT_MIN_RATIO,
+    FREEFORM_LAW,
+    MAX_KNOTS,
     SLEW_RANGE,
     convexity,
     gear_from_parameters,
@@ -43,10 +45,11 @@ from .gears import (
 from .integrators import rk4, substeps
 from .params import TABLE1A_MOTOR, BeamParams, MotorParams, ParameterError
 from .regulator import regulator_command
+from .setpoint import SetpointProfile
 
 __all__ = ["Port", "Component", "MotorGearComponent", "FlexBeamComponent",
            "ArticulatedBeamComponent", "ControllerComponent", "ArticulatedControllerComponent",
-           "COMPONENTS", "ports_markdown"]
+           "SetpointComponent", "COMPONENTS", "ports_markdown"]
 
 
 @dataclass(frozen=True)
@@ -312,8 +315,9 @@ class MotorGearComponent(Component):
         _par("Cv", "N.m.s/rad", "viscous drag at the motor shaft C_v", _TABLE1A.Cv, lo=0.0),
         _par("Np", "1", "step-down box output/input speed ratio N_p; 0 means Kt/Ra (pinned)", 0.0,
              lo=0.0),
-        _par("gear_law", "1", "gear-ratio law: 0 circular 1:1, 1 hyperbolic c2/(c1 + theta2)", 0,
-             integer=True, lo=0, hi=1),
+        _par("gear_law", "1", "gear-ratio law: 0 circular 1:1, 1 hyperbolic c2/(c1 + theta2), "
+             "2 free-form (PCHIP of log N_g through knot[1..n_knots])", 0, integer=True, lo=0,
+             hi=2),
         _par("c1", "rad", "hyperbolic law offset c1", 0.153083),
         _par("c2", "rad", "hyperbolic law scale c2", 1.81478),
         _par("C", "m", "centre distance of the cylinders", DEFAULT_CENTRE_DISTANCE, lo=0.0),
@@ -333,6 +337,11 @@ class MotorGearComponent(Component):
         _out("N_g", "1", "instantaneous gear ratio theta2_dot/theta1_dot"),
         _out("r1", "m", "driver pitch radius at the contact"),
         _out("r2", "m", "driven pitch radius at the contact"),
+        # appended after the original ports, so that their value references do not move
+        _par("n_knots", "1", "knots of the free-form law (gear_law 2), equally spaced on "
+             "[0, theta_max]", 4, integer=True, lo=2, hi=MAX_KNOTS),
+        *[_par(f"knot[{k}]", "1", f"free-form law: gear ratio at knot {k}", 1.0, lo=0.0)
+          for k in range(1, MAX_KNOTS + 1)],
     )
     feedthrough = {
         "tau": ("E", "theta", "theta_dot"), "J_reflected": ("theta",),
@@ -346,8 +355,13 @@ class MotorGearComponent(Component):
         np_ = v["Np"]
         self.motor = MotorParams(Kt=v["Kt"], Kb=v["Kb"], Ra=v["Ra"], Im=v["Im"], Cv=v["Cv"],
                                  Np=None if np_ == 0 else np_)
+        n = v["n_knots"]
+        if v["gear_law"] == FREEFORM_LAW and not 2 <= n <= MAX_KNOTS:
+            raise ParameterError("n_knots", f"2 to {MAX_KNOTS} knots", n)
+        knots = ([v[f"knot[{k}]"] for k in range(1, n + 1)] if v["gear_law"] == FREEFORM_LAW
+                 else None)
         self.gear = gear_from_parameters(v["gear_law"], v["c1"], v["c2"], v["C"],
-                                         v["theta_max"], v["min_ratio"])
+                                         v["theta_max"], v["min_ratio"], knots=knots)
         rep = convexity(self.gear)
         if rep.convex:
             return []
@@ -592,7 +606,22 @@ def _controller_ports(state_names, state_units, gain, n_joints):
            zip(state_names, state_units, strict=True)]
     outs = ([_out("E", "V", "voltage command")] if n_joints == 1 else
             [_out(f"E[{j}]", "V", f"voltage command of joint {j}") for j in range(1, n_joints + 1)])
-    return tuple(refs + gains + sat + ins + outs)
+    # appended after the original ports, so that their value references do not move
+    source = [_par("reference_source", "1", "set-point source: 0 the theta_ref parameter(s) "
+                   "with rate 0, 1 the inputs theta_ref_in and theta_ref_dot_in (e.g. from "
+                   "Setpoint.fmu)", 0, integer=True, lo=0, hi=1)]
+    suffix = [""] if n_joints == 1 else [f"[{j}]" for j in range(1, n_joints + 1)]
+    ref_ins = ([_in(f"theta_ref_in{s}", "rad", f"set-point angle input{s} (reference_source 1)")
+                for s in suffix]
+               + [_in(f"theta_ref_dot_in{s}", "rad/s", f"set-point rate input{s} "
+                  "(reference_source 1)") for s in suffix])
+    return tuple(refs + gains + sat + ins + outs + source + ref_ins)
+
+
+def _reference_inputs(n_joints):
+    suffix = [""] if n_joints == 1 else [f"[{j}]" for j in range(1, n_joints + 1)]
+    return (tuple(f"theta_ref_in{s}" for s in suffix),
+            tuple(f"theta_ref_dot_in{s}" for s in suffix))
 
 
 class ControllerComponent(Component):
@@ -605,9 +634,12 @@ class ControllerComponent(Component):
     state_names = _struct.state_names
     n_joints = 1
     ports = _controller_ports(_struct.state_names, _struct.state_units, paper.TABLE2B_G, 1)
-    feedthrough = {"E": tuple(_struct.state_names)}
+    feedthrough = {"E": tuple(_struct.state_names) + _reference_inputs(1)[0]
+                   + _reference_inputs(1)[1]}
     output_names = ("E",)
     reference_names = ("theta_ref",)
+    reference_inputs = _reference_inputs(1)
+    """Input names of the set-point angles and rates, in joint order (reference_source 1)."""
 
     def _build(self):
         for name in self.reference_names + ("E_max",):
@@ -615,6 +647,9 @@ class ControllerComponent(Component):
                 raise ParameterError(name, "a finite value", self.values[name])
         if self.values["E_max"] < 0:
             raise ParameterError("E_max", "a limit >= 0 (0 means none)", self.values["E_max"])
+        if self.values["reference_source"] not in (0, 1):
+            raise ParameterError("reference_source", "0 (parameter) or 1 (inputs)",
+                                 self.values["reference_source"])
         ns = len(self.state_names)
         self._gain_names = [[f"G[{i},{k}]" for k in range(1, ns + 1)]
                             for i in range(1, self.n_joints + 1)]
@@ -630,6 +665,12 @@ class ControllerComponent(Component):
             ref[: self.n_joints] = [v[n] for n in self.reference_names]
             self._law = (G, ref, v["E_max"] if v["E_max"] > 0 else None)
         G, ref, limit = self._law
+        if v["reference_source"] == 1:  # the set-point and its rate from the inputs
+            angles, rates = self.reference_inputs
+            ref = np.zeros(len(self.state_names))
+            ref[: self.n_joints] = [v[n] for n in angles]
+            half = len(self.state_names) // 2
+            ref[half: half + self.n_joints] = [v[n] for n in rates]
         x = np.array(self._states_of(v))
         for name, e in zip(self.output_names, regulator_command(G, x, ref, limit), strict=True):
             v[name] = float(e)
@@ -657,9 +698,52 @@ class ArticulatedControllerComponent(ControllerComponent):
     state_names = _struct.state_names
     n_joints = 2
     ports = _controller_ports(_struct.state_names, _struct.state_units, paper.TABLE5B_G, 2)
-    feedthrough = {"E[1]": tuple(_struct.state_names), "E[2]": tuple(_struct.state_names)}
+    _depends = tuple(_struct.state_names) + _reference_inputs(2)[0] + _reference_inputs(2)[1]
+    feedthrough = {"E[1]": _depends, "E[2]": _depends}
     output_names = ("E[1]", "E[2]")
     reference_names = ("theta_ref[1]", "theta_ref[2]")
+    reference_inputs = _reference_inputs(2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Set-point generator
+
+class SetpointComponent(Component):
+    """Set-point generator: ``theta_ref(t)`` and its rate (:mod:`slewgear.setpoint`)."""
+
+    model_name = "Setpoint"
+    description = ("Set-point generator for a slew (slewgear): step, cycloidal or 3-4-5 s-curve "
+                   "ramp of duration T, optionally through a ZV or ZVD input shaper tuned to "
+                   "omega, zeta. Outputs the set-point angle and rate; no inputs.")
+    ports = (
+        _par("profile", "1", "base profile: 0 step, 1 cycloidal ramp, 2 s-curve (3-4-5 "
+             "polynomial)", 0, integer=True, lo=0, hi=2),
+        _par("shaper", "1", "input shaper: 0 none, 1 ZV, 2 ZVD", 0, integer=True, lo=0, hi=2),
+        _par("theta_start", "rad", "set-point before the move", 0.0),
+        _par("theta_target", "rad", "set-point after the move", np.pi / 2),
+        _par("t_start", "s", "start of the move", 0.0),
+        _par("T", "s", "ramp duration (ignored by the step)", 2.0, lo=0.0),
+        _par("omega", "rad/s", "natural frequency of the mode the shaper cancels", 10.0,
+             lo=0.0),
+        _par("zeta", "1", "damping ratio of that mode", 0.0, lo=0.0, hi=1.0),
+        _out("theta_ref", "rad", "set-point angle"),
+        _out("theta_ref_dot", "rad/s", "set-point rate"),
+    )
+    feedthrough = {"theta_ref": (), "theta_ref_dot": ()}
+
+    def _build(self):
+        v = self.values
+        self.profile = SetpointProfile(
+            profile=v["profile"], start=v["theta_start"], target=v["theta_target"],
+            t0=v["t_start"], duration=v["T"], shaper=v["shaper"], omega=v["omega"],
+            zeta=v["zeta"])
+        if not self.x.size:
+            self.x = np.zeros(1)  # no state: the outputs are closed forms of the time
+        return []
+
+    def _update_outputs(self):
+        theta, rate = self.profile.evaluate(self.time)
+        self.values["theta_ref"], self.values["theta_ref_dot"] = float(theta), float(rate)
 
 
 def ports_markdown(component) -> str:
@@ -678,5 +762,5 @@ def ports_markdown(component) -> str:
 
 COMPONENTS = {c.model_name: c for c in (MotorGearComponent, FlexBeamComponent,
                                          ArticulatedBeamComponent, ControllerComponent,
-                                         ArticulatedControllerComponent)}
+                                         ArticulatedControllerComponent, SetpointComponent)}
 """Component classes by model name (the FMU model identifiers)."""

@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from .params import ParameterError
 
@@ -34,6 +34,9 @@ __all__ = [
     "HyperbolicGear",
     "TabulatedGear",
     "CallableGear",
+    "FreeformGear",
+    "FREEFORM_LAW",
+    "MAX_KNOTS",
     "ConvexityReport",
     "CurveConvexity",
     "convexity",
@@ -323,7 +326,7 @@ GEAR_LAWS = {0: "circular", 1: "hyperbolic"}
 
 def gear_from_parameters(gear_law: int, c1: float = 0.0, c2: float = 1.0,
                          C: float = DEFAULT_CENTRE_DISTANCE, theta_max: float = SLEW_RANGE,
-                         min_ratio: float = DEFAULT_MIN_RATIO) -> GearLaw:
+                         min_ratio: float = DEFAULT_MIN_RATIO, knots=None) -> GearLaw:
     """The gear law named by MotorGear's parameters (``gear_law``, ``c1``, ``c2``, ...).
 
     The one place that turns those parameters into a law: the FMU's component, the monolithic
@@ -331,12 +334,14 @@ def gear_from_parameters(gear_law: int, c1: float = 0.0, c2: float = 1.0,
 
     Parameters
     ----------
-    gear_law : {0, 1}
-        :data:`GEAR_LAWS`.
+    gear_law : {0, 1, 2}
+        :data:`GEAR_LAWS`, or :data:`FREEFORM_LAW` (2) with ``knots``.
     c1, c2 : float
-        Hyperbolic offset and scale [rad] (ignored by the circular law).
+        Hyperbolic offset and scale [rad] (ignored by the other laws).
     C, theta_max, min_ratio : float
         Centre distance [m], end of the slew range [rad], smallest admissible ratio.
+    knots : sequence of float, optional
+        Ratios of the free-form law at equally spaced knots (:class:`FreeformGear`).
 
     Raises
     ------
@@ -352,7 +357,96 @@ def gear_from_parameters(gear_law: int, c1: float = 0.0, c2: float = 1.0,
         return CircularGear(C, theta_max, min_ratio)
     if gear_law == 1:
         return HyperbolicGear(c1, c2, C, theta_max, min_ratio)
-    raise ParameterError("gear_law", "0 (circular) or 1 (hyperbolic)", gear_law)
+    if gear_law == FREEFORM_LAW and knots is not None:
+        return FreeformGear(knots, C, theta_max, min_ratio)
+    raise ParameterError("gear_law", "0 (circular), 1 (hyperbolic) or 2 (free-form, with "
+                         "knots)", gear_law)
+
+
+FREEFORM_LAW = 2
+"""MotorGear's ``gear_law`` of the free-form law :class:`FreeformGear` (knots ``knot[k]``).
+Not in :data:`GEAR_LAWS`, whose two laws ``orchestrate gear --scenario`` reads."""
+
+MAX_KNOTS = 8
+"""Most knots of a :class:`FreeformGear` (MotorGear has ``knot[1]`` .. ``knot[MAX_KNOTS]``)."""
+
+
+class FreeformGear(GearLaw):
+    """A free-form monotone law: N_g(theta2) by PCHIP through log-ratios at equally spaced knots.
+
+    ``log N_g`` is interpolated by a piecewise cubic Hermite polynomial
+    (:class:`scipy.interpolate.PchipInterpolator`) through ``(theta_k, log knots[k])`` with
+    ``theta_k = k theta_max / (K - 1)``: PCHIP keeps monotone data monotone and never
+    overshoots, so N_g is monotone and lies between the smallest and largest knot. It is C1 (its
+    second derivative jumps at the knots, which :func:`convexity` samples as it is).
+
+    Parameters
+    ----------
+    knots : sequence of float
+        K ratios, 2 <= K <= :data:`MAX_KNOTS`, positive and monotone (non-increasing or
+        non-decreasing), each >= ``min_ratio``.
+    centre_distance, theta_max, min_ratio
+        See :class:`GearLaw`.
+
+    Raises
+    ------
+    ParameterError
+        Naming the knot that is not finite, not positive, below ``min_ratio`` or breaks the
+        monotonicity.
+
+    Examples
+    --------
+    >>> g = FreeformGear([4.0, 2.0, 1.0])
+    >>> round(float(g.ratio(SLEW_RANGE / 2)), 12)
+    2.0
+    """
+
+    def __init__(self, knots, centre_distance=DEFAULT_CENTRE_DISTANCE, theta_max=SLEW_RANGE,
+                 min_ratio=DEFAULT_MIN_RATIO):
+        super().__init__(centre_distance, theta_max, min_ratio)
+        values = np.asarray(knots, dtype=float).ravel()
+        if not 2 <= values.size <= MAX_KNOTS:
+            raise ParameterError("n_knots", f"2 to {MAX_KNOTS} knots", values.size)
+        for k, v in enumerate(values, start=1):
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(f"knot[{k}]", "a finite gear ratio > 0", float(v))
+            if v < self.min_ratio:
+                raise ParameterError(f"knot[{k}]", f"a gear ratio >= min_ratio = "
+                                     f"{self.min_ratio:g}", float(v))
+        steps = np.diff(values)
+        if (steps > 0).any() and (steps < 0).any():
+            k = int(np.flatnonzero(np.sign(steps) != np.sign(steps[steps != 0][0]))[0]) + 2
+            raise ParameterError(f"knot[{k}]", "monotone knots (all non-increasing or all "
+                                 "non-decreasing)", float(values[k - 1]))
+        self.knots = values
+        self.angles = np.linspace(0.0, self.theta_max, values.size)
+        self._log = PchipInterpolator(self.angles, np.log(values))
+        self._d1 = self._log.derivative(1)
+        self._d2 = self._log.derivative(2)
+        self.validate()
+
+    def _ratio(self, theta):
+        return np.exp(self._log(theta))[()]
+
+    def _d_ratio(self, theta):
+        return (self._ratio(theta) * self._d1(theta))[()]
+
+    def _d2_ratio(self, theta):
+        d1 = self._d1(theta)
+        return (self._ratio(theta) * (self._d2(theta) + d1 * d1))[()]
+
+    def _breakpoints(self):
+        return self.angles
+
+    def _law_name(self) -> str:
+        return "knot[1..K]"
+
+    def _law_value(self):
+        return tuple(float(v) for v in self.knots)
+
+    def __repr__(self):
+        return (f"FreeformGear(knots={[float(v) for v in self.knots]!r}, "
+                f"C={self.centre_distance!r})")
 
 
 class TabulatedGear(GearLaw):

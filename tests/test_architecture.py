@@ -19,6 +19,8 @@ ALLOWED = {
     "cosim": {"fmu", "scenario", "errors", "files", "stopping", "shipped", "export"},
     "design": {"cosim", "fmu", "scenario", "errors", "files", "stopping", "shipped"},
     "export": {"cosim", "fmu", "scenario", "errors", "files", "shipped"},
+    "study": {"design", "cosim", "export", "fmu", "scenario", "errors", "files", "stopping",
+              "shipped"},
 }
 
 

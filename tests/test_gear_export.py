@@ -239,6 +239,23 @@ def test_scenario_input_reads_the_motor_gear_instance(tmp_path, capsys, built):
     assert not other.exists()
 
 
+def test_scenario_with_the_free_form_law_exports_it(tmp_path, capsys, built):
+    """gear_law 2 (the study's free-form family): its knots are read from the scenario, and
+    the pitch curves' ratio r1/r2 passes through them at the knot angles (1e-9: the curves
+    are evaluated at exactly those angles; the CSV holds 12 digits)."""
+    knots = [6.0, 3.0, 1.8, 1.2]
+    params = {"gear_law": 2, "n_knots": 4, **{f"knot[{k}]": v for k, v in enumerate(knots, 1)}}
+    scenario = write_scenario(tmp_path / "s.json", params)
+    out = tmp_path / "out"
+    code, _, _ = run(capsys, "--scenario", scenario, "--out", out, "--samples", 4)
+    assert code == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["law"]["kind"] == "freeform" and rep["law"]["parameters"]["knots"] == knots
+    assert "PCHIP" in rep["law"]["formula"]
+    pc = read_csv(out / "pitch_curves.csv")
+    np.testing.assert_allclose(pc["r1"] / pc["r2"], knots, rtol=1e-9)  # N_g = r1/r2
+
+
 def test_scenario_with_an_impossible_law(tmp_path, capsys, built):
     scenario = write_scenario(tmp_path / "s.json", {"gear_law": 1, "c1": 0.2, "c2": 0.01})
     code, _, err = run(capsys, "--scenario", scenario, "--out", tmp_path / "out")

@@ -202,3 +202,68 @@ def test_callable_law_is_validated():
     with pytest.raises(ParameterError, match="positive gear ratio"):
         CallableGear(lambda t: 1.0 - t)
     assert not convexity(CallableGear(lambda t: 1 + 0.6 * np.sin(6 * t))).convex
+
+
+# -- the free-form law (gear_law 2) -------------------------------------------------------------
+
+def test_freeform_law_is_monotone_between_its_knots():
+    from slewgear.gears import FreeformGear
+
+    knots = [9.0, 3.0, 2.5, 1.2, 1.1]
+    g = FreeformGear(knots)
+    th = np.linspace(0, np.pi / 2, 2001)
+    n = g.ratio(th)
+    assert np.all(np.diff(n) <= 0)  # PCHIP of monotone data is monotone
+    assert n.min() >= min(knots) - 1e-12 and n.max() <= max(knots) + 1e-12
+    np.testing.assert_allclose(g.ratio(g.angles), knots, rtol=1e-14)
+    # derivatives against central differences (C1 law; h = 1e-6 away from the knots)
+    t = np.linspace(0.05, 1.5, 37)
+    fd = (g.ratio(t + 1e-6) - g.ratio(t - 1e-6)) / 2e-6
+    np.testing.assert_allclose(g.ratio_derivative(t), fd, rtol=1e-6)
+
+
+def test_freeform_law_agrees_loosely_with_the_hyperbolic_law_it_samples():
+    from slewgear.gears import FreeformGear
+
+    h = HyperbolicGear(0.153083, 1.81478)
+    g = FreeformGear(h.ratio(np.linspace(0, np.pi / 2, 7)))
+    th = np.linspace(0, np.pi / 2, 401)
+    # 7 knots on a law that falls 11x over the range, most of it in the first interval:
+    # PCHIP of log N_g is within 6 % there (measured 5.8 %), far closer elsewhere
+    np.testing.assert_allclose(g.ratio(th), h.ratio(th), rtol=0.065)
+    np.testing.assert_allclose(g.input_angle(th), h.input_angle(th), atol=2e-3)
+
+
+def test_freeform_convexity_is_judged_by_the_existing_check():
+    from slewgear.gears import FreeformGear
+
+    gentle = convexity(FreeformGear([1.6, 1.3, 1.1, 1.0]))
+    steep = convexity(FreeformGear([12.0, 2.0, 1.2, 1.0]))
+    assert gentle.convex and gentle.margin > 0
+    assert not steep.convex and steep.margin < 0
+
+
+@pytest.mark.parametrize(("knots", "name"), [([2.0, 3.0, 1.0], "knot\\[3\\]"),
+                                             ([2.0, -1.0], "knot\\[2\\]"),
+                                             ([2.0, 0.05], "knot\\[2\\]"),
+                                             ([2.0], "n_knots")])
+def test_freeform_law_refuses_bad_knots_naming_the_knot(knots, name):
+    from slewgear.gears import FreeformGear
+
+    with pytest.raises(ParameterError, match=name):
+        FreeformGear(knots)
+
+
+def test_motor_gear_builds_the_freeform_law_from_its_knots():
+    from slewgear.components import MotorGearComponent
+    from slewgear.gears import FreeformGear, gear_from_parameters
+
+    m = MotorGearComponent()
+    m.set("gear_law", 2)
+    m.set("n_knots", 3)
+    for k, v in enumerate([3.0, 2.0, 1.5], start=1):
+        m.set(f"knot[{k}]", v)
+    m.initialize()
+    assert isinstance(m.gear, FreeformGear) and list(m.gear.knots) == [3.0, 2.0, 1.5]
+    with pytest.raises(ParameterError, match="gear_law"):
+        gear_from_parameters(2)  # the free-form law needs its knots

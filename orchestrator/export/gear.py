@@ -46,6 +46,7 @@ from slewgear.figures import law_label, plot_gear
 from slewgear.gears import (
     DEFAULT_CENTRE_DISTANCE,
     DEFAULT_MIN_RATIO,
+    FREEFORM_LAW,
     GEAR_LAWS,
     SLEW_RANGE,
     ConvexityReport,
@@ -122,6 +123,8 @@ _FORMULAS = {
     "circular": "N_g = 1",
     "hyperbolic": "N_g = c2/(c1 + theta2)",
     "tabulated": "N_g(theta2) = cubic spline (not-a-knot) through the given points",
+    "freeform": "log N_g(theta2) = monotone cubic (PCHIP) through knot[1..n] at equally spaced "
+                "theta2 on [0, theta_max]",
 }
 _UNITS = {"c1": "rad", "c2": "rad", "C": "m", "min_ratio": "1", "theta_max": "rad",
           "gear_law": "1"}
@@ -136,7 +139,7 @@ class LawSpec:
     ----------
     law : GearLaw
         The validated law.
-    kind : {"circular", "hyperbolic", "tabulated"}
+    kind : {"circular", "hyperbolic", "tabulated", "freeform"}
         Which law.
     parameters : dict
         The law's parameters by name (SI units, see ``_UNITS``).
@@ -196,13 +199,14 @@ def _number(name: str, value) -> float:
 
 def build_law(gear_law: int = 1, c1: float = 0.153083, c2: float = 1.81478,
               C: float = DEFAULT_CENTRE_DISTANCE, min_ratio: float = DEFAULT_MIN_RATIO,
-              theta_max: float = SLEW_RANGE) -> LawSpec:
-    """Build and validate a MotorGear-style law (0 circular 1:1, 1 hyperbolic).
+              theta_max: float = SLEW_RANGE, knots=None) -> LawSpec:
+    """Build and validate a MotorGear-style law (0 circular 1:1, 1 hyperbolic, 2 free-form).
 
     Parameters
     ----------
-    gear_law : {0, 1}
-        0 for the circular 1:1 pair, 1 for the hyperbolic ``c2/(c1 + theta2)``.
+    gear_law : {0, 1, 2}
+        0 for the circular 1:1 pair, 1 for the hyperbolic ``c2/(c1 + theta2)``, 2 for the
+        free-form law through ``knots``.
     c1, c2 : float
         Hyperbolic offset and scale [rad] (ignored by the circular law).
     C : float
@@ -211,6 +215,8 @@ def build_law(gear_law: int = 1, c1: float = 0.153083, c2: float = 1.81478,
         Smallest admissible ratio over the slew range [1].
     theta_max : float
         End of the slew range [rad].
+    knots : sequence of float, optional
+        The free-form law's ratios at equally spaced knots (``knot[1..n_knots]``).
 
     Returns
     -------
@@ -222,12 +228,20 @@ def build_law(gear_law: int = 1, c1: float = 0.153083, c2: float = 1.81478,
     ParameterError
         Naming the parameter when the law is impossible.
     """
-    if isinstance(gear_law, bool) or gear_law not in GEAR_LAWS:
-        raise ParameterError("gear_law", "0 (circular) or 1 (hyperbolic)", gear_law)
+    if isinstance(gear_law, bool) or gear_law not in (*GEAR_LAWS, FREEFORM_LAW):
+        raise ParameterError("gear_law", "0 (circular), 1 (hyperbolic) or 2 (free-form)",
+                             gear_law)
     C = _number("C", C)
     min_ratio = _number("min_ratio", min_ratio)
     theta_max = _number("theta_max", theta_max)
     common = {"C": C, "min_ratio": min_ratio, "theta_max": theta_max}
+    if int(gear_law) == FREEFORM_LAW:
+        if knots is None:
+            raise ParameterError("knot", "the free-form law's ratios knot[1..n_knots]", None)
+        knots = [_number(f"knot[{k}]", x) for k, x in enumerate(knots, start=1)]
+        return LawSpec(gear_from_parameters(FREEFORM_LAW, C=C, theta_max=theta_max,
+                                            min_ratio=min_ratio, knots=knots), "freeform",
+                       {"gear_law": FREEFORM_LAW, "knots": knots, **common})
     if int(gear_law) == 0:
         return LawSpec(gear_from_parameters(0, C=C, theta_max=theta_max, min_ratio=min_ratio),
                        "circular", {"gear_law": 0, **common})
@@ -290,7 +304,14 @@ def law_from_scenario(path, instance: str | None = None,
     values = motor_gear_defaults()
     taken = {k: given[k] for k in values if k in given}
     values.update(taken)
-    spec = build_law(**values)
+    knots = None
+    if int(values["gear_law"]) == FREEFORM_LAW:
+        starts = {p.name: p.start for p in MotorGearComponent.ports}
+        n = int(given.get("n_knots", starts["n_knots"]))
+        names = [f"knot[{k}]" for k in range(1, n + 1)]
+        knots = [given.get(name, starts[name]) for name in names]
+        taken.update({name: given[name] for name in ["n_knots", *names] if name in given})
+    spec = build_law(**values, knots=knots)
     spec.source = {"input": "scenario", "file": str(path), "instance": instance,
                    "from_scenario": sorted(taken),
                    "defaults": sorted(set(values) - set(taken))}

@@ -88,6 +88,7 @@ FMUS = (
     FmuSpec("Controller", FMU_SOURCES / "controller" / "slewgear_controller.py"),
     FmuSpec("ArticulatedController",
             FMU_SOURCES / "controller" / "slewgear_articulated_controller.py"),
+    FmuSpec("Setpoint", FMU_SOURCES / "reference" / "slewgear_setpoint.py"),
 )
 """Every FMU the project ships, by model identifier."""
 

@@ -1,0 +1,1 @@
+"""``orchestrate study``: the design study (docs/study.md)."""

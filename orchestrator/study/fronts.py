@@ -1,0 +1,111 @@
+"""Pareto fronts of the study: non-dominated feasible designs, knees, fronts.csv, fronts.png.
+
+A design is on its family's front when it is feasible (every constraint holds) and no other
+feasible design of the family has a peak and a settling time both at most its own and one of
+them smaller. The knee of a front is the design nearest (Euclidean) to the front's utopia
+point once both objectives are scaled to [0, 1] over the front: the design that gives up
+least of either objective relative to the front's own range.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+
+import numpy as np
+
+from .search import objectives_of
+
+__all__ = ["front", "knee", "fronts_csv", "plot_fronts"]
+
+
+def front(records) -> list[dict]:
+    """The non-dominated feasible records (each design once), sorted by settling time."""
+    seen, pts = set(), []
+    for rec in records:
+        if rec.get("feasible") and rec["key"] not in seen:
+            seen.add(rec["key"])
+            pts.append(rec)
+    out = []
+    for rec in pts:
+        p, s = objectives_of(rec)
+        dominated = any((q <= p and t <= s) and (q < p or t < s)
+                        for q, t in (objectives_of(o) for o in pts))
+        if not dominated:
+            out.append(rec)
+    out.sort(key=lambda r: (objectives_of(r)[1], objectives_of(r)[0]))
+    unique, last = [], None  # equal objectives (different designs): keep the first
+    for rec in out:
+        if objectives_of(rec) != last:
+            unique.append(rec)
+        last = objectives_of(rec)
+    return unique
+
+
+def knee(records) -> dict | None:
+    """The knee of a front (see the module docstring), or None for an empty front."""
+    if not records:
+        return None
+    F = np.array([objectives_of(r) for r in records], dtype=float)
+    lo, hi = F.min(axis=0), F.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    d = np.hypot(*((F - lo) / span).T)
+    return records[int(np.argmin(d))]
+
+
+def fronts_csv(fronts: dict) -> str:
+    """``fronts.csv``: family, q1_peak [m], settling_time [s], constraints, design variables."""
+    cons, design = [], []
+    for recs in fronts.values():
+        for rec in recs:
+            cons += [c for c in rec.get("constraints", {}) if c not in cons]
+            design += [d for d in rec.get("design", {}) if d not in design]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["family", "q1_peak [m]", "settling_time [s]", "peak_torque [N.m]"]
+               + [f"constraint {c}" for c in cons] + design)
+    for family, recs in fronts.items():
+        for rec in recs:
+            p, s = objectives_of(rec)
+            torque = rec.get("terms", {}).get("peak_torque", math.nan)
+            w.writerow([family, repr(p), repr(s), repr(float(torque))]
+                       + [repr(float(rec["constraints"][c])) if c in rec["constraints"] else ""
+                          for c in cons]
+                       + [repr(float(rec["design"][d])) if d in rec["design"] else ""
+                          for d in design])
+    return buf.getvalue()
+
+
+def plot_fronts(fronts: dict, knees: dict, seeds: dict, path) -> None:
+    """``fronts.png``: every family's front, its knee, and the seed's cases marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5.5), dpi=120)
+    for i, (family, recs) in enumerate(fronts.items()):
+        if not recs:
+            continue
+        F = np.array([objectives_of(r) for r in recs])
+        color = f"C{i}"
+        ax.plot(F[:, 1], F[:, 0] * 1e3, "o-", color=color, ms=4, lw=1, label=family)
+        k = knees.get(family)
+        if k is not None:
+            p, s = objectives_of(k)
+            ax.plot([s], [p * 1e3], "*", color=color, ms=14, mec="k", mew=0.6)
+    for j, (name, rec) in enumerate(seeds.items()):
+        if rec is None or not rec.get("terms"):
+            continue
+        p, s = objectives_of(rec)
+        ax.plot([s], [p * 1e3], "kX^sD"[j % 5], ms=9, mfc="none", mew=1.5,
+                label=f"seed: {name}" + ("" if rec.get("feasible") else " (infeasible)"))
+    ax.set_xlabel("2 % settling time [s]")
+    ax.set_ylabel("peak |q[1]| [mm]")
+    ax.set_title("Pareto fronts per design family (stars: knees)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

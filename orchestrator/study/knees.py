@@ -1,0 +1,77 @@
+"""Knee designs as files: ``knees/<family>.json`` (a scenario) and ``knees/<family>_gear/``.
+
+The scenario is the study file's, with the family's instances, connections and parameters and
+the knee's FMU parameters (the LQR gains as computed for it) set on the instances, without
+``study``, ``optimize`` and ``cases``: ``orchestrate run knees/<family>.json`` simulates it
+with the file's experiment and coupling. The gear is written by the gear export of
+``orchestrate gear`` (:func:`orchestrator.export.gear.export_gear`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from slewgear.gears import FREEFORM_LAW, MAX_KNOTS
+
+from ..export.gear import LawSpec, build_law, export_gear, motor_gear_defaults
+from ..files import atomic_write_text
+from .section import family_raw
+
+__all__ = ["knee_scenario", "knee_gear", "write_knee"]
+
+
+def knee_scenario(spec, family, rec, out: Path) -> dict:
+    """The knee of ``family`` as scenario JSON (FMU names kept as in the study file)."""
+    raw = family_raw(spec.scenario.raw, family.spec, rec["parameters"])
+    raw["name"] = f"{spec.scenario.raw.get('name', 'study')}_knee_{family.name}"
+    raw["description"] = (f"Knee design of the {family.name} family of the study "
+                          f"{spec.scenario.source.name} (evaluation {rec['key'][:12]}...): "
+                          f"peak {rec['terms'].get('q1_peak', float('nan')):.6g}, settling "
+                          f"time {rec['terms'].get('settling_time', float('nan')):.6g} s.")
+    raw["output_dir"] = str(out / f"{family.name}_run")
+    for inst in raw["instances"].values():  # file FMUs: absolute, the knee lives elsewhere
+        fmu = inst.get("fmu", "")
+        if fmu.endswith(".fmu") and not Path(fmu).is_absolute():
+            inst["fmu"] = str((spec.scenario.source.parent / fmu).resolve())
+    return raw
+
+
+def _drive_values(raw: dict, drive: str) -> dict:
+    values = motor_gear_defaults()
+    values.update({"n_knots": 4, **{f"knot[{k}]": 1.0 for k in range(1, MAX_KNOTS + 1)}})
+    values.update(raw["instances"][drive].get("parameters", {}))
+    return values
+
+
+def knee_gear(raw: dict, drive: str) -> LawSpec:
+    """The gear law of the knee's MotorGear instance ``drive``, ready for the gear export."""
+    v = _drive_values(raw, drive)
+    knots = None
+    if int(v["gear_law"]) == FREEFORM_LAW:
+        knots = [float(v[f"knot[{k}]"]) for k in range(1, int(v["n_knots"]) + 1)]
+    spec = build_law(**{k: v[k] for k in motor_gear_defaults()}, knots=knots)
+    spec.source = {"input": "study knee", "instance": drive}
+    return spec
+
+
+def write_knee(spec, family, rec, out: Path) -> dict:
+    """Write ``out/<family>.json`` and ``out/<family>_gear/``; returns what was written.
+
+    Returns
+    -------
+    dict
+        ``scenario`` (path), ``gear`` (directory or None), ``convexity_margin`` (None
+        without a gear), ``warnings``.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    raw = knee_scenario(spec, family, rec, out)
+    path = out / f"{family.name}.json"
+    atomic_write_text(path, json.dumps(raw, indent=2) + "\n")
+    drives = (spec.scenario.reference or {}).get("drives", [])
+    result = {"scenario": path, "gear": None, "convexity_margin": None, "warnings": []}
+    if drives:
+        gear = export_gear(knee_gear(raw, drives[0]), out / f"{family.name}_gear")
+        result.update(gear=gear.out, convexity_margin=float(gear.report["margin"]),
+                      warnings=list(gear.warnings))
+    return result

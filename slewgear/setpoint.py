@@ -1,0 +1,182 @@
+"""Set-point profiles for a slew: step, smooth ramps and input shapers (closed forms).
+
+A set-point ``theta_ref(t)`` moves the joint from ``start`` to ``target`` beginning at ``t0``.
+The base profile is one of:
+
+``step`` (0)
+    ``theta_ref`` jumps at ``t0``; its rate is 0 (the rate of a jump is an impulse, which no
+    regulator can follow: the regulator sees the rate reference 0, as with a constant
+    set-point).
+``cycloidal`` (1)
+    ``s(u) = u - sin(2 pi u) / (2 pi)`` with ``u = (t - t0)/T``: zero rate and acceleration at
+    both ends.
+``scurve`` (2)
+    The 3-4-5 polynomial ``s(u) = 10 u**3 - 15 u**4 + 6 u**5``: zero rate and acceleration at
+    both ends, jerk finite.
+
+``theta_ref = start + (target - start) s(u)``, ``theta_ref_dot = (target - start) s'(u) / T``.
+
+An input shaper convolves the base profile with a train of impulses tuned to a mode of
+natural frequency ``omega`` [rad/s] and damping ratio ``zeta`` (Singer and Seering 1990), so
+the residual vibration of that mode is zero (ZV) or zero with zero sensitivity to the
+frequency (ZVD). With ``K = exp(-zeta pi / sqrt(1 - zeta**2))`` and the damped half period
+``T_d/2 = pi / (omega sqrt(1 - zeta**2))``:
+
+* ZV: amplitudes ``(1, K) / (1 + K)`` at ``(0, T_d/2)``;
+* ZVD: amplitudes ``(1, 2K, K**2) / (1 + K)**2`` at ``(0, T_d/2, T_d)``.
+
+The shaped set-point is ``sum_i A_i profile(t - t_i)``: every profile here is a closed form.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import ParameterError
+
+__all__ = ["PROFILES", "SHAPERS", "SetpointProfile", "shaper_impulses"]
+
+PROFILES = {0: "step", 1: "cycloidal", 2: "scurve"}
+"""The Setpoint FMU's ``profile`` parameter."""
+
+SHAPERS = {0: "none", 1: "ZV", 2: "ZVD"}
+"""The Setpoint FMU's ``shaper`` parameter."""
+
+
+def shaper_impulses(kind: int, omega: float, zeta: float) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitudes and times of an input shaper.
+
+    Parameters
+    ----------
+    kind : {0, 1, 2}
+        :data:`SHAPERS`: none, ZV or ZVD.
+    omega : float
+        Natural frequency of the mode to cancel [rad/s] (> 0 unless ``kind == 0``).
+    zeta : float
+        Its damping ratio, in [0, 1).
+
+    Returns
+    -------
+    amplitudes, times : ndarray
+        Amplitudes (summing to 1) and delays [s] (the first 0).
+
+    Raises
+    ------
+    ParameterError
+        For an unknown kind, ``omega <= 0`` or ``zeta`` outside [0, 1).
+
+    Examples
+    --------
+    >>> a, t = shaper_impulses(1, math.pi, 0.0)
+    >>> [float(v) for v in a], [float(v) for v in t]
+    ([0.5, 0.5], [0.0, 1.0])
+    """
+    if kind not in SHAPERS:
+        raise ParameterError("shaper", "0 (none), 1 (ZV) or 2 (ZVD)", kind)
+    if kind == 0:
+        return np.array([1.0]), np.array([0.0])
+    if not (math.isfinite(omega) and omega > 0):
+        raise ParameterError("omega", "a natural frequency > 0 rad/s", omega)
+    if not (math.isfinite(zeta) and 0.0 <= zeta < 1.0):
+        raise ParameterError("zeta", "a damping ratio in [0, 1)", zeta)
+    root = math.sqrt(1.0 - zeta * zeta)
+    K = math.exp(-zeta * math.pi / root)
+    half = math.pi / (omega * root)
+    if kind == 1:
+        return np.array([1.0, K]) / (1.0 + K), np.array([0.0, half])
+    return np.array([1.0, 2.0 * K, K * K]) / (1.0 + K) ** 2, np.array([0.0, half, 2.0 * half])
+
+
+def _base(kind: int, u):
+    """``s(u)`` and ``ds/du`` of a base profile, u clipped to [0, 1] (step: s = 1 for u >= 0)."""
+    u = np.asarray(u, dtype=float)
+    if kind == 0:
+        return np.where(u >= 0.0, 1.0, 0.0), np.zeros_like(u)
+    inside = (u > 0.0) & (u < 1.0)
+    c = np.clip(u, 0.0, 1.0)
+    if kind == 1:
+        s = c - np.sin(2.0 * np.pi * c) / (2.0 * np.pi)
+        ds = 1.0 - np.cos(2.0 * np.pi * c)
+    else:
+        s = c**3 * (10.0 - 15.0 * c + 6.0 * c * c)
+        ds = 30.0 * c * c * (1.0 - c) ** 2
+    return s, np.where(inside, ds, 0.0)
+
+
+@dataclass(frozen=True)
+class SetpointProfile:
+    """A (shaped) set-point profile from ``start`` to ``target``.
+
+    Parameters
+    ----------
+    profile : {0, 1, 2}
+        :data:`PROFILES`: step, cycloidal or 3-4-5 s-curve.
+    start, target : float
+        Angles before and after the move [rad].
+    t0 : float
+        Start of the move [s].
+    duration : float
+        Ramp duration T [s] (> 0 for the ramps; ignored by the step).
+    shaper : {0, 1, 2}
+        :data:`SHAPERS`.
+    omega, zeta : float
+        Mode the shaper cancels: natural frequency [rad/s], damping ratio.
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter that is impossible.
+
+    Examples
+    --------
+    >>> p = SetpointProfile(profile=1, start=0.0, target=1.0, duration=2.0)
+    >>> [round(float(v), 12) for v in p.evaluate(1.0)]
+    [0.5, 1.0]
+    """
+
+    profile: int = 0
+    start: float = 0.0
+    target: float = math.pi / 2
+    t0: float = 0.0
+    duration: float = 1.0
+    shaper: int = 0
+    omega: float = 1.0
+    zeta: float = 0.0
+
+    def __post_init__(self):
+        if self.profile not in PROFILES:
+            raise ParameterError("profile", "0 (step), 1 (cycloidal) or 2 (scurve)", self.profile)
+        for name in ("start", "target", "t0"):
+            if not math.isfinite(getattr(self, name)):
+                raise ParameterError(name, "a finite value", getattr(self, name))
+        if self.profile != 0 and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ParameterError("T", "a ramp duration > 0 s", self.duration)
+        amplitudes, times = shaper_impulses(self.shaper, self.omega, self.zeta)
+        object.__setattr__(self, "_impulses", (amplitudes, times))
+
+    @property
+    def impulses(self) -> tuple[np.ndarray, np.ndarray]:
+        """The shaper's amplitudes and delays [s] (one impulse of 1 at 0 without a shaper)."""
+        return self._impulses
+
+    @property
+    def end_time(self) -> float:
+        """When the set-point reaches ``target`` for good [s]."""
+        length = 0.0 if self.profile == 0 else self.duration
+        return self.t0 + float(self.impulses[1][-1]) + length
+
+    def evaluate(self, t) -> tuple:
+        """``(theta_ref, theta_ref_dot)`` at ``t`` [rad, rad/s] (float or array)."""
+        t = np.asarray(t, dtype=float)
+        T = 1.0 if self.profile == 0 else self.duration
+        span = self.target - self.start
+        theta = np.zeros_like(t)
+        rate = np.zeros_like(t)
+        for a, d in zip(*self.impulses, strict=True):
+            s, ds = _base(self.profile, (t - self.t0 - d) / T)
+            theta = theta + a * s
+            rate = rate + a * ds
+        return (self.start + span * theta)[()], (span * rate / T)[()]
