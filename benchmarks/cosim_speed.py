@@ -9,7 +9,8 @@ For each shipped scenario over its full span (a benchmark, never a test):
    process (``orchestrate run --no-plot``), with the mean FMI calls per communication step;
 3. the monolithic ``slewgear`` model at the loosest ``solve_ivp`` tolerance whose worst signal
    is still within 1 % of peak, with LSODA and with Radau, in-process and whole process (a
-   fresh interpreter that imports slewgear, loads the scenario and integrates);
+   fresh interpreter that loads the scenario, integrates and computes the output signals
+   with ``slewgear.reference.simulate``);
 4. libcosim (fixed-step Jacobi) where Jacobi is stable at a step it can afford (>= 25 us).
 
 It prints one table and the ratios co-simulation / monolithic (whole process, LSODA and Radau)::
@@ -60,12 +61,29 @@ def _whole_process(cmd, repeat, cwd):
 
 _MONOLITHIC = """
 import sys
+sys.path.insert(0, sys.argv[4])
+from cosim_speed import monolithic
 from orchestrator.scenario import load_scenario
-from orchestrator.cosim.comparison import reference_for
-run = reference_for(load_scenario(sys.argv[1]), rtol=float(sys.argv[2]),
-                    atol=float(sys.argv[2]) * 1e-3, method=sys.argv[3])
-sys.exit(run.status != "complete")
+sys.exit(not monolithic(load_scenario(sys.argv[1]), float(sys.argv[2]), sys.argv[3]).success)
 """
+
+
+def monolithic(sc, rtol, method):
+    """The scenario's closed loop integrated by ``slewgear.reference.simulate``, signals included.
+
+    What a user of the monolithic model runs: the loop from the scenario's parameters, the
+    integration on the scenario's output grid and its vectorised output signals.
+    """
+    from orchestrator.cosim.comparison import component_for
+    from slewgear.assembly import closed_loop_from_components
+    from slewgear.reference import simulate
+
+    roles = sc.reference
+    loop, x0 = closed_loop_from_components(component_for(sc, roles["beam"]),
+                                           [component_for(sc, d) for d in roles["drives"]],
+                                           component_for(sc, roles["controller"]))
+    return simulate(loop, t_end=sc.stop - sc.start, dt_out=sc.coupling.step, x0=x0,
+                    method=method, rtol=rtol, atol=rtol * 1e-3)
 
 
 def bench_scenario(name, repeat, libcosim):
@@ -96,18 +114,18 @@ def bench_scenario(name, repeat, libcosim):
     row["cosim_process"] = _whole_process([orchestrate, "run", str(path), "--no-plot", "--out",
                                            out], repeat, ROOT)
     for method in ("LSODA", "Radau"):
-        for rtol in TOLERANCES:
-            wall, ref = _median_wall(
-                lambda m=method, r=rtol: reference_for(sc, rtol=r, atol=r * 1e-3, method=m),
-                repeat)
+        for rtol in TOLERANCES:  # the error, on the co-simulation's signal names
+            ref = reference_for(sc, rtol=rtol, atol=rtol * 1e-3, method=method)
             if ref.status != "complete":
                 continue
             _, err = error_of(ref.t, ref.data)
             if err <= TARGET:
                 break
+        wall, _ = _median_wall(lambda m=method, r=rtol: monolithic(sc, r, m), repeat)
         row[f"{method}_rtol"], row[f"{method}_error"], row[f"{method}_inproc"] = rtol, err, wall
         row[f"{method}_process"] = _whole_process(
-            [sys.executable, "-c", _MONOLITHIC, str(path), repr(rtol), method], repeat, ROOT)
+            [sys.executable, "-c", _MONOLITHIC, str(path), repr(rtol), method,
+             str(Path(__file__).parent)], repeat, ROOT)
     if libcosim:
         row.update(_libcosim(sc, error_of))
     return row

@@ -12,11 +12,18 @@ worker and are not what a long optimisation pays per evaluation). The designs ar
 point and random points of the box, so no evaluation hits the cache.
 
     python benchmarks/optimizer_speed.py [--designs 16] [--workers 1 2]
+
+``--legacy`` also evaluates the same designs in this process with the coupling every shipped
+scenario used before issue 13 (implicit endpoint, Newton tolerance 1e-9, step doubling at
+0.2 %, H = 1 ms), side by side with the problem's own, and prints the ratio: with
+``--scenario scenarios/single_beam_optimize_trajectory.json`` that is the full 8 s evaluation
+before and after.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import sys
 import time
@@ -37,6 +44,25 @@ def tasks_of(problem, n: int, seed: int = 7) -> list[dict]:
     hashes = fmu_hashes(problem.evaluation)
     xs = [problem.x0()] + [rng.uniform(0.0, 1.0, len(problem.variables)) for _ in range(n - 1)]
     return [make_task(problem, problem.parameters(problem.design(x)), hashes) for x in xs]
+
+
+LEGACY = {"experiment_step": 1e-3, "coupling": {
+    "algorithm": "implicit",
+    "implicit": {"method": "newton", "tolerance": 1e-9, "max_iterations": 20,
+                 "reuse_jacobian": True},
+    "adaptive": {"tolerance": 0.002, "min_step": 7.8125e-6, "max_step": 1e-3}}}
+"""The shipped scenarios' coupling before the midpoint scheme and the extrapolation estimator."""
+
+
+def legacy_tasks(tasks) -> list[dict]:
+    """The same tasks with the legacy coupling (their cache keys no longer matter here)."""
+    out = []
+    for task in tasks:
+        t = copy.deepcopy(task)
+        t["raw"]["coupling"] = copy.deepcopy(LEGACY["coupling"])
+        t["raw"]["experiment"]["step"] = LEGACY["experiment_step"]
+        out.append(t)
+    return out
 
 
 def in_process(tasks) -> tuple[float, list]:
@@ -68,6 +94,8 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--scenario", default=str(ROOT / "scenarios" /
                                                   "single_beam_optimize.json"))
+    parser.add_argument("--legacy", action="store_true",
+                        help="also time the pre-issue-13 coupling in this process")
     args = parser.parse_args(argv)
     problem = design_problem(load_scenario(args.scenario))
     tasks = tasks_of(problem, args.designs)
@@ -79,6 +107,15 @@ def main(argv=None) -> int:
     base = len(tasks) / wall
     statuses = sorted({r["status"] for r in recs})
     print(f"{'in-process':>12s}: {wall:7.2f} s  {base:6.3f} evals/s  (statuses {statuses})")
+    if args.legacy:
+        old_wall, old_recs = in_process(legacy_tasks(tasks))
+        old_rate = len(tasks) / old_wall
+        diff = max(abs(a["objective"] - b["objective"]) / abs(b["objective"])
+                   for a, b in zip(recs, old_recs, strict=True)
+                   if a["objective"] is not None and b["objective"] is not None)
+        print(f"{'legacy':>12s}: {old_wall:7.2f} s  {old_rate:6.3f} evals/s  (statuses "
+              f"{sorted({r['status'] for r in old_recs})}); new / legacy {base / old_rate:.2f}x, "
+              f"objectives differ by at most {diff:.2%}")
     rates = {}
     for w in args.workers:
         wall, recs = on_dask(tasks, w)
