@@ -9,12 +9,16 @@ from orchestrator.fmu.build3 import FMUS3, build_fmu3
 
 
 @pytest.fixture(scope="session")
-def fmi3_fmus(tmp_path_factory):
-    """``{model identifier: path}`` of freshly built FMI 3.0 FMUs."""
-    from orchestrator.fmu.build3 import build_all3
+def fmi3_fmus(built_fmus):
+    """``{model identifier: path}`` of the FMI 3.0 FMUs built in this session.
 
-    out = tmp_path_factory.mktemp("fmus3")
-    return {p.stem: p for p in build_all3(out)}
+    They live in the session's FMU directory (``fmi3/``), shared with the model-exchange and
+    native-host tests: built once, by whichever test needs them first.
+    """
+    from orchestrator.fmu.build3 import ensure_built3
+
+    out = next(iter(built_fmus.values())).parent / "fmi3"
+    return {s.model: ensure_built3(s.model, out) for s in FMUS3}
 
 
 def _md(path):
@@ -99,3 +103,32 @@ def test_fmi3_cs_and_me_equal_the_fmi2_fmu(built_fmus, fmi3_fmus, model, inputs,
         # ME: CVode at rtol 1e-10 against the beams' RK4 at 0.1 ms substeps (error ~1e-9 of
         # the peak; at 1 ms the articulated beam's RK4 is off by ~5e-6 of a peak)
         np.testing.assert_allclose(me[name], r2[name], rtol=0, atol=1e-6 * peak, err_msg=name)
+
+
+def test_update_discrete_states_clears_the_hosts_flags(fmi3_fmus, tmp_path):
+    """No events: every flag false, whatever the host passed (fmusim passes true).
+
+    pythonfmu3 0.3.4 sets none of them by itself (it reads misspelt attribute names); with the
+    host's ``discreteStatesNeedUpdate = true`` left standing, fmusim iterated event mode for ever.
+    """
+    import ctypes
+
+    from fmpy import extract
+    from fmpy.fmi3 import FMU3Model
+
+    md = _md(fmi3_fmus["FlexBeam"])
+    fmu = FMU3Model(guid=md.instantiationToken, modelIdentifier="FlexBeam",
+                    unzipDirectory=extract(str(fmi3_fmus["FlexBeam"]), str(tmp_path / "fb")))
+    fmu.instantiate()
+    try:
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        flags = [ctypes.c_bool(True) for _ in range(5)]
+        next_time = ctypes.c_double(-1.0)
+        status = fmu._functions["fmi3UpdateDiscreteStates"](
+            fmu.component, *[ctypes.byref(f) for f in flags], ctypes.byref(next_time))
+        assert status == 0
+        assert [f.value for f in flags] == [False] * 5
+    finally:
+        fmu.terminate()
+        fmu.freeInstance()

@@ -16,11 +16,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def fmu_dir(built_fmus):
-    """The session's FMU directory, with the FMI 3.0 FMUs built into its ``fmi3/``."""
-    from orchestrator.fmu.build3 import build_all3
+    """The session's FMU directory, with the FMI 3.0 FMUs built into its ``fmi3/`` (once)."""
+    from orchestrator.fmu.build3 import FMUS3, ensure_built3
 
     root = next(iter(built_fmus.values())).parent
-    build_all3(root / "fmi3")
+    for spec in FMUS3:
+        ensure_built3(spec.model, root / "fmi3")
     return root
 
 
@@ -40,11 +41,15 @@ def _me_copy(tmp_path, name, **experiment):
     return path
 
 
-@pytest.mark.parametrize("name, step", [("single_beam_circular", None),
-                                        ("two_beam_general", 1e-3)])
-def test_model_exchange_agrees_with_the_monolithic_reference(fmus_env, tmp_path, name, step):
-    # two_beam_general records every 0.1 ms for its co-simulation; 1 ms is enough here
-    sc = load_scenario(_me_copy(tmp_path, name, **({"step": step} if step else {})))
+SHIPPED_SIX = ["single_beam_circular", "single_beam_general", "single_beam_optimal",
+               "two_beam_circular", "two_beam_general", "two_beam_optimal"]
+
+
+@pytest.mark.parametrize("name", SHIPPED_SIX)
+def test_model_exchange_agrees_with_the_monolithic_reference(fmus_env, tmp_path, name):
+    # the full 8 s slew of each shipped seed scenario, every recorded signal, at its own 1 ms
+    # output grid (issue #18's evidence)
+    sc = load_scenario(_me_copy(tmp_path, name, step=1e-3))
     result = ModelExchangeMaster(sc).run()
     assert result.complete, result.message
     assert result.stats["rhs_evaluations"] > 0 and result.t[-1] == pytest.approx(sc.stop)
@@ -56,6 +61,29 @@ def test_model_exchange_agrees_with_the_monolithic_reference(fmus_env, tmp_path,
     worst = {k: v["max_error_rel_peak"] for k, v in table.items()
              if v["max_error_rel_peak"] > 1e-3}
     assert not worst  # 0.1 % of each signal's peak (issue #18)
+
+
+def test_a_pass_reads_each_fmu_once_and_states_from_the_state_vector(fmus_env, tmp_path):
+    """The seed loop: no get from the beam (its outputs are states), one get and one set for
+    the controller and the drive, the beam's torque and inertia set once."""
+    sc = load_scenario(_me_copy(tmp_path, "single_beam_circular"))
+    master = ModelExchangeMaster(sc)
+    master._initialize()
+    try:
+        from_states, to_links, ops = master._waves_plan
+        calls = [(kind, batch.inst.name, batch.n) for kind, batch in ops]
+        x = master.instances[0].states() + 0.01  # the beam's states, moved
+        master._put_states(0.25, x)
+        by_ref = dict(zip((link.ref_dst for link in master.links), master._link_values,
+                          strict=True))
+    finally:
+        master._release()
+    assert calls == [("set", "controller", 8), ("get", "controller", 1), ("set", "drive", 3),
+                     ("get", "drive", 2), ("set", "beam", 2)]
+    assert to_links.size == 10  # 8 states to the controller, theta and theta_dot to the drive
+    # the values passed on are the states just set, in the beam's state order
+    assert by_ref["controller.theta"] == x[0] and by_ref["drive.theta_dot"] == x[4]
+    assert by_ref["controller.q_dot[3]"] == x[7]
 
 
 def test_orchestrate_run_writes_the_usual_results(fmus_env, tmp_path):

@@ -97,6 +97,14 @@ class ComponentFmu3(_BASE, ModelExchange, CoSimulation):
                 derivative=vr[name], description=f"time derivative of {name}",
                 getter=self._derivative_getter(name)))
         self._index = None  # layout positions of the built structure's states
+        self._full = False  # the built structure has every layout state (no unused modes)
+        # scalar Float64 getters and setters by value reference: the fast path of
+        # get_float64 / set_float64 (pythonfmu3's own checks types and array sizes per value)
+        self._getters = {k: v.getter for k, v in self.vars.items()
+                         if isinstance(v, Float64) and not v.dimensions}
+        self._setters = {k: v.setter for k, v in self.vars.items()
+                         if isinstance(v, Float64) and not v.dimensions and v.setter is not None
+                         and v.causality in (Fmi3Causality.input, Fmi3Causality.parameter)}
 
     @classmethod
     def layout(cls) -> tuple:
@@ -132,6 +140,23 @@ class ComponentFmu3(_BASE, ModelExchange, CoSimulation):
         def getter():
             return float(self.get_continuous_state_derivatives()[self.state_names.index(name)])
         return getter
+
+    # -- values ------------------------------------------------------------------------------
+    def get_float64(self, vrs):
+        """fmi3GetFloat64: every value reference a scalar Float64 here (else pythonfmu3's)."""
+        getters = self._getters
+        try:
+            return [getters[vr]() for vr in vrs]
+        except KeyError:
+            return super().get_float64(vrs)
+
+    def set_float64(self, vrs, values):
+        """fmi3SetFloat64 of inputs and parameters (anything else goes to pythonfmu3's)."""
+        setters = self._setters
+        if len(vrs) != len(values) or not all(vr in setters for vr in vrs):
+            return super().set_float64(vrs, values)
+        for vr, value in zip(vrs, values, strict=True):
+            setters[vr](value)
 
     # -- life cycle --------------------------------------------------------------------------
     def enter_initialization_mode(self):
@@ -180,6 +205,7 @@ class ComponentFmu3(_BASE, ModelExchange, CoSimulation):
         if self._index is None:
             names = self.model.structure.state_names
             self._index = np.array([self.state_names.index(n) for n in names], dtype=int)
+            self._full = tuple(names) == self.state_names
         return self._index
 
     def get_number_of_continuous_states(self):
@@ -197,20 +223,35 @@ class ComponentFmu3(_BASE, ModelExchange, CoSimulation):
         """Set ``x``; the outputs follow it (fmi3SetContinuousStates)."""
         if not self.state_names:
             return
-        m = self.model
-        x = np.asarray(values, dtype=float)[self._positions()]
-        m.put_state(x)
+        index = self._positions()
+        x = np.asarray(values, dtype=float)
+        self.model.put_state(x if self._full else x[index])
 
     def get_continuous_state_derivatives(self):
         """``structure.derivatives(t, x, tau, J)`` at the current states and inputs."""
+        if not self.state_names:
+            return []
+        m = self.model
+        values = m.values
+        tau = [values[n] for n in m.torque_inputs]
+        J = [values[n] for n in m.inertia_inputs]
+        index = self._positions()
+        with np.errstate(over="ignore", invalid="ignore"):  # the integrator judges it
+            dx = m.structure.derivatives(self.time, m.x, tau, J)
+        if self._full:
+            return dx.tolist()
         out = np.zeros(len(self.state_names))
-        if self.state_names:
-            m = self.model
-            tau = [m.values[n] for n in m.torque_inputs]
-            J = [m.values[n] for n in m.inertia_inputs]
-            with np.errstate(over="ignore", invalid="ignore"):  # the integrator judges it
-                out[self._positions()] = m.structure.derivatives(self.time, m.x, tau, J)
+        out[index] = dx
         return out.tolist()
+
+    def update_discrete_states(self):
+        """No discrete states or events: every flag false (fmi3UpdateDiscreteStates).
+
+        pythonfmu3 0.3.4 reads the names of :class:`_NoEvents` (not those of its own result
+        class, ``discreteStateNeedsUpdate`` and ``nominalsOfContinuousStatesChanged``, which
+        it never finds, leaving the host's flags as they were).
+        """
+        return _NoEvents()
 
     def get_nominals_of_continuous_states(self, size):
         """Nominal value of each state, by its unit (:data:`NOMINAL_BY_UNIT`)."""
@@ -351,6 +392,17 @@ class ComponentFmu3(_BASE, ModelExchange, CoSimulation):
             raise ValueError("FMU state: expected failure (text or null) and time")
         return {"model": doc.get("model"), "failure": failure, "time": float(time),
                 "checked": False}
+
+
+class _NoEvents:
+    """The result of fmi3UpdateDiscreteStates under the names pythonfmu3's C++ part reads."""
+
+    discreteStatesNeedUpdate = False
+    terminateSimulation = False
+    nominalContinuousStatesChanged = False
+    valuesOfContinuousStatesChanged = False
+    nextEventTimeDefined = False
+    nextEventTime = 0.0
 
 
 _STATE_FORMAT = "slewgear-fmi3-state"

@@ -6,11 +6,14 @@ their continuous states together with ``scipy.integrate.solve_ivp`` (LSODA, Rada
 scenario's ``rtol`` / ``atol``), as the monolithic model does: no sampled coupling, so no
 step-size limit from the loop's fast pole.
 
-One right-hand-side evaluation is one pass of ``fmi3SetTime`` / ``fmi3SetContinuousStates``,
-then the connections in dependency order (waves: every output whose declared input
-dependencies are set is read, one ``fmi3GetFloat64`` per instance, and the inputs it feeds are
-set, one ``fmi3SetFloat64`` per instance), then ``fmi3GetContinuousStateDerivatives``. An
-algebraic loop (outputs that depend on each other's inputs) is refused.
+One right-hand-side evaluation is one pass of ``fmi3SetTime`` (when the time changed) and
+``fmi3SetContinuousStates``, then the connections in dependency order, then
+``fmi3GetContinuousStateDerivatives``. A connection from an output that is a continuous state
+takes the value just set, from the state vector; every other source FMU is read once, in one
+``fmi3GetFloat64``, as soon as the inputs its outputs depend on are known, and each FMU's
+inputs are written in one ``fmi3SetFloat64`` right before that (see :meth:`_plan`). The FMUs'
+C functions are called directly, with prebuilt ctypes arrays. An algebraic loop (outputs that
+depend on each other's inputs) is refused.
 
 The Jacobian is solve_ivp's finite difference; for Radau and BDF its sparsity pattern comes from
 the FMUs' declared dependencies (derivatives and outputs on states and inputs, followed through
@@ -125,7 +128,12 @@ class _Unit:
 
 
 class _Instance:
-    """One Model Exchange instance: buffers for its states, derivatives and values."""
+    """One Model Exchange instance: its raw FMI functions and buffers for states and derivatives.
+
+    A pass calls the FMU's C functions directly (fmpy's ctypes functions with their argument
+    types, without fmpy's per-call wrapper, which cost about 4.5 us a call); every status is
+    checked by :func:`_check`.
+    """
 
     def __init__(self, name, unit, messages):
         from fmpy.fmi3 import FMU3Model
@@ -138,18 +146,32 @@ class _Instance:
             messages.append((name, int(status), message.decode("utf-8", "replace")))
 
         self.fmu.instantiate(loggingOn=False, logMessage=log)
+        self.c = self.fmu.component
+        raw = self.fmu._functions
+        self.get_float64 = raw["fmi3GetFloat64"]
+        self.set_float64 = raw["fmi3SetFloat64"]
+        self._set_time = raw["fmi3SetTime"]
+        self._set_states = raw["fmi3SetContinuousStates"]
+        self._derivatives = raw["fmi3GetContinuousStateDerivatives"]
+        self.time = None  # the time last set, so that a pass at the same t sets none
         self.nx = len(unit.state_vrs)
         self._x = (ctypes.c_double * max(self.nx, 1))()
         self._dx = (ctypes.c_double * max(self.nx, 1))()
         self.x = np.frombuffer(self._x)[: self.nx]
         self.dx = np.frombuffer(self._dx)[: self.nx]
 
+    def set_time(self, t):
+        if t != self.time:
+            _check(self, "fmi3SetTime", self._set_time(self.c, t))
+            self.time = t
+
     def set_states(self, x):
         self.x[:] = x
-        self.fmu.fmi3SetContinuousStates(self.fmu.component, self._x, self.nx)
+        _check(self, "fmi3SetContinuousStates", self._set_states(self.c, self._x, self.nx))
 
     def derivatives(self):
-        self.fmu.fmi3GetContinuousStateDerivatives(self.fmu.component, self._dx, self.nx)
+        _check(self, "fmi3GetContinuousStateDerivatives",
+               self._derivatives(self.c, self._dx, self.nx))
         return self.dx
 
     def states(self):
@@ -168,6 +190,12 @@ class _Instance:
                 pass
 
 
+def _check(inst, function, status):
+    if status > 1:  # worse than fmi3Warning
+        raise CoSimulationError(f"model-exchange: {inst.name}: {function} returned status "
+                                f"{status}")
+
+
 class _Batch:
     """A get or set of Float64 values of one instance, with its ctypes buffers."""
 
@@ -179,14 +207,16 @@ class _Batch:
         self.positions = np.array(positions, dtype=int)
 
     def get(self, into):
-        f = self.inst.fmu
-        f.fmi3GetFloat64(f.component, self.vrs, self.n, self.buf, self.n)
+        inst = self.inst
+        _check(inst, "fmi3GetFloat64", inst.get_float64(inst.c, self.vrs, self.n, self.buf,
+                                                        self.n))
         into[self.positions] = self.values
 
     def set(self, source):
         self.values[:] = source[self.positions]
-        f = self.inst.fmu
-        f.fmi3SetFloat64(f.component, self.vrs, self.n, self.buf, self.n)
+        inst = self.inst
+        _check(inst, "fmi3SetFloat64", inst.set_float64(inst.c, self.vrs, self.n, self.buf,
+                                                        self.n))
 
 
 class ModelExchangeMaster:
@@ -274,35 +304,92 @@ class ModelExchangeMaster:
 
     # -- the assembled ODE -------------------------------------------------------------------
     def _plan(self, instances):
-        """Batched gets and sets of every wave (one call per instance and wave)."""
-        plan = []
-        for wave in self.waves:
-            reads, writes = {}, {}
-            for k in wave:
-                link = self.links[k]
-                reads.setdefault(link.src, ([], []))
-                reads[link.src][0].append(link.src_var.vr)
-                reads[link.src][1].append(k)
-                writes.setdefault(link.dst, ([], []))
-                writes[link.dst][0].append(link.dst_var.vr)
-                writes[link.dst][1].append(k)
-            plan.append(([_Batch(instances[i], v, p) for i, (v, p) in reads.items()],
-                         [_Batch(instances[j], v, p) for j, (v, p) in writes.items()]))
-        return plan
+        """The operations of one pass: ``(from_states, to_links, ops)``.
 
-    def _propagate(self) -> None:
-        for reads, writes in self._waves_plan:
-            for b in reads:
-                b.get(self._link_values)
-            for b in writes:
-                b.set(self._link_values)
+        A connection whose source output is one of its FMU's continuous states (the beams'
+        angles and rates) takes the value the pass has just set, from the state vector: no
+        get. The other sources are read in dependency order, each instance once, all its
+        outputs in one ``fmi3GetFloat64`` as soon as every input they depend on is known;
+        inputs are written lazily, each instance's in one ``fmi3SetFloat64`` right before its
+        outputs are read, and whatever is left before the derivatives. So each FMU sees at
+        most one get and one set a pass. If outputs of one instance wait on each other through
+        other FMUs (no order by instance exists), the reads follow :attr:`waves` instead (one
+        get per instance and wave).
+        """
+        offsets = np.cumsum([0, *[inst.nx for inst in instances]])
+        from_states, to_links = [], []
+        for k, link in enumerate(self.links):
+            unit = self.units[link.src]
+            name = link.src_var.name
+            if name in unit.state_names and unit.state_deps.get(name) == [name]:
+                from_states.append(int(offsets[link.src]) + unit.state_names.index(name))
+                to_links.append(k)
+        direct = set(to_links)
+        order = self._instance_order(direct)
+        rounds = ([[k for k in range(len(self.links)) if self.links[k].src == i]
+                   for i in order] if order is not None else self.waves)
+        ops, pending = [], {}
+        for k in sorted(direct):
+            pending.setdefault(self.links[k].dst, []).append(k)
+        for wave in rounds:
+            reads = {}
+            for k in wave:
+                if k not in direct:
+                    reads.setdefault(self.links[k].src, []).append(k)
+            for src, ks in reads.items():
+                if pending.get(src):
+                    ops.append(("set", self._batch(instances[src], pending.pop(src), "dst")))
+                ops.append(("get", self._batch(instances[src], ks, "src")))
+            for k in wave:
+                if k not in direct:
+                    pending.setdefault(self.links[k].dst, []).append(k)
+        for dst, ks in pending.items():
+            if ks:
+                ops.append(("set", self._batch(instances[dst], ks, "dst")))
+        return np.array(from_states, dtype=int), np.array(to_links, dtype=int), ops
+
+    def _instance_order(self, direct):
+        """Instances whose outputs are read, in an order that reads each once; None if none."""
+        known = set(direct)  # links whose value is known
+        feeds = {(k.dst, k.dst_var.name): n for n, k in enumerate(self.links)}
+        waiting = {}
+        for n, k in enumerate(self.links):
+            if n not in direct:
+                waiting.setdefault(k.src, set()).add(k.src_var.name)
+        order = []
+        while waiting:
+            ready = [i for i, outs in waiting.items() if all(
+                feeds.get((i, u)) is None or feeds[(i, u)] in known
+                for out in outs for u in self.units[i].input_deps.get(out, []))]
+            if not ready:
+                return None
+            for i in sorted(ready):
+                order.append(i)
+                known |= {n for n, k in enumerate(self.links) if k.src == i}
+                del waiting[i]
+        return order
+
+    def _batch(self, inst, links, end):
+        var = [getattr(self.links[k], f"{end}_var").vr for k in links]
+        return _Batch(inst, var, links)
+
+    def _propagate(self, x) -> None:
+        values = self._link_values
+        from_states, to_links, ops = self._waves_plan
+        if to_links.size:
+            values[to_links] = x[from_states]
+        for kind, batch in ops:
+            if kind == "get":
+                batch.get(values)
+            else:
+                batch.set(values)
 
     def _put_states(self, t, x) -> None:
         for inst, sl in zip(self.instances, self.slices, strict=True):
-            inst.fmu.fmi3SetTime(inst.fmu.component, t)
+            inst.set_time(t)
             if inst.nx:
                 inst.set_states(x[sl])
-        self._propagate()
+        self._propagate(x)
 
     def rhs(self, t, x) -> np.ndarray:
         """The assembled right-hand side: one pass over states, connections, derivatives."""
@@ -374,8 +461,10 @@ class ModelExchangeMaster:
         for me in self.instances:
             me.fmu.enterInitializationMode(startTime=t0, stopTime=float(sc.stop))
         for me in self.instances:
-            me.fmu.fmi3SetTime(me.fmu.component, t0)
-        self._propagate()
+            me.set_time(t0)
+        x_start = np.concatenate([me.states() for me in self.instances if me.nx]
+                                 or [np.zeros(0)])
+        self._propagate(x_start)
         for me in self.instances:
             me.fmu.exitInitializationMode()
         errors = [f"{n}: {m}" for n, status, m in self.messages if status >= 3]
@@ -435,9 +524,10 @@ class ModelExchangeMaster:
             self.stats.update(jacobians=int(sol.njev), lu_decompositions=int(sol.nlu),
                               solver_rhs_evaluations=int(sol.nfev))
             for k, t in enumerate(sol.t):
-                self._put_states(t, sol.y[:, k])
+                x = sol.y[:, k]
+                self._put_states(t, x)
                 times.append(float(t))
-                rows.append(self._record())
+                rows.append(self._record(x))
                 self.stats["output_points"] += 1
                 if progress is not None:
                     progress(k, n)
@@ -463,20 +553,33 @@ class ModelExchangeMaster:
         result.energy = energy_audit(self.links, sc.coupling.step, result)
         return result
 
-    def _record(self) -> list[float]:
+    def _record(self, x) -> list[float]:
+        """The recorded outputs after :meth:`_put_states` at ``x``.
+
+        States come from ``x``, the others with one ``fmi3GetFloat64`` per instance.
+        """
         if self._record_plan is None:
-            by_instance = {}
+            offsets = np.cumsum([0, *[inst.nx for inst in self.instances]])
+            by_instance, columns, positions = {}, [], []
             for c, (i, var, _) in enumerate(self.recorded):
                 if var.type != "Float64":
                     raise CoSimulationError(f"model-exchange: can record Float64 variables "
                                             f"only, not {self.recorded[c][2]} ({var.type})")
+                unit = self.units[i]
+                if var.name in unit.state_names and unit.state_deps.get(var.name) == [var.name]:
+                    columns.append(c)
+                    positions.append(int(offsets[i]) + unit.state_names.index(var.name))
+                    continue
                 by_instance.setdefault(i, ([], []))
                 by_instance[i][0].append(var.vr)
                 by_instance[i][1].append(c)
-            self._record_plan = [_Batch(self.instances[i], v, p)
-                                 for i, (v, p) in by_instance.items()]
+            self._record_plan = (np.array(columns, dtype=int), np.array(positions, dtype=int),
+                                 [_Batch(self.instances[i], v, p)
+                                  for i, (v, p) in by_instance.items()])
+        columns, positions, batches = self._record_plan
         out = np.empty(len(self.recorded))
-        for batch in self._record_plan:
+        out[columns] = x[positions]
+        for batch in batches:
             batch.get(out)
         return out.tolist()
 

@@ -11,9 +11,13 @@ hashed from the content, a fixed ``generationDateAndTime``, sorted entries with 
 timestamps), so the same sources give byte-identical FMUs.
 
 They go to ``<build dir>/fmi3/<Model>.fmu`` (the FMI 2.0 FMUs keep ``<build dir>/<Model>.fmu``,
-the default product). The binary is pythonfmu3's own (``binaries/x86_64-linux/<id>.so``): it
-needs the Python C API in the host process, so it loads in Python hosts (fmpy) and, in a
-native host, only with libpython preloaded; the FMI 2.0 native loader is not applied.
+the default product). On Linux, pythonfmu3's binary moves to
+``binaries/x86_64-linux/<id>.pythonfmu.so`` and the FMI 3.0 native loader
+(``fmus/native/slewgear_loader3.c``, compiled here, its source in ``sources/``) takes its place,
+as for FMI 2.0 (:mod:`.native`): native FMI 3.0 hosts without Python then load the FMU. The
+instantiation token is also written to ``resources/slewgear_token.txt`` (outside the content
+hash), where the loader compares it with the host's. Without a C compiler the FMU keeps
+pythonfmu3's binary alone, with a :class:`~orchestrator.errors.NativeLoaderWarning`.
 """
 
 from __future__ import annotations
@@ -21,12 +25,15 @@ from __future__ import annotations
 import datetime
 import hashlib
 import io
+import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
 import uuid
+import warnings
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass
@@ -34,16 +41,23 @@ from pathlib import Path
 
 import slewgear
 
-from ..errors import BuildError
+from ..errors import BuildError, NativeLoaderWarning
 from ..files import atomic_write_bytes
 from ..shipped import CHECKOUT, facades_dir
 from .build import default_build_dir
+from .native import build_libpython, inner_binary_name
 
-__all__ = ["Fmu3Spec", "FMUS3", "FMI3_SOURCES", "build_fmu3", "build_all3", "ensure_built3",
-           "default_build_dir3"]
+__all__ = ["Fmu3Spec", "FMUS3", "FMI3_SOURCES", "LOADER3_SOURCE", "PLATFORM3", "TOKEN_FILE",
+           "build_fmu3", "build_all3", "compile_loader3", "ensure_built3", "default_build_dir3"]
 
 FMI3_SOURCES = facades_dir() / "fmi3"
 GLUE3 = FMI3_SOURCES / "slewgear_fmi3.py"
+LOADER3_SOURCE = facades_dir() / "native" / "slewgear_loader3.c"
+"""The FMI 3.0 loader's C source (one file, no dependency beyond libc, libdl and libpthread)."""
+PLATFORM3 = "x86_64-linux"
+"""The FMI 3.0 platform folder the loader is built for."""
+TOKEN_FILE = "resources/slewgear_token.txt"
+"""The instantiation token again, where the loader checks the host's (outside the hash)."""
 _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 
 
@@ -132,22 +146,25 @@ def build_fmu3(spec: Fmu3Spec, out_dir: Path) -> Path:
 
 
 def finish3(fmu_bytes: bytes) -> bytes:
-    """Drop caches, set a content-hashed token and a fixed date, rewrite deterministically."""
+    """Add the native loader, a content-hashed token and a fixed date; rewrite deterministically."""
     with zipfile.ZipFile(io.BytesIO(fmu_bytes)) as zin:
         entries = {i.filename: zin.read(i.filename) for i in zin.infolist() if not i.is_dir()
                    and "__pycache__/" not in i.filename and not i.filename.endswith(".pyc")}
+    root = ET.fromstring(entries["modelDescription.xml"])
+    _add_native_loader3(entries, root.find("ModelExchange").get("modelIdentifier"))
     content = hashlib.sha256()
     for name in sorted(entries):
         if name != "modelDescription.xml":
             content.update(name.encode() + b"\0" + entries[name])
-    root = ET.fromstring(entries["modelDescription.xml"])
     identity = f"slewgear-fmi3:{root.get('modelName')}:{content.hexdigest()}"
-    root.set("instantiationToken", "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, identity)) + "}")
+    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, identity)) + "}"
+    root.set("instantiationToken", token)
     epoch = int(os.environ.get("SOURCE_DATE_EPOCH", "1767225600"))  # 2026-01-01
     stamp = datetime.datetime.fromtimestamp(epoch, datetime.UTC)
     root.set("generationDateAndTime", stamp.strftime("%Y-%m-%dT%H:%M:%SZ"))
     ET.indent(root)
     entries["modelDescription.xml"] = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    entries[TOKEN_FILE] = token.encode()  # after the hash: not part of it
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w", compression=zipfile.ZIP_DEFLATED) as zout:
         for name in sorted(entries):
@@ -158,8 +175,62 @@ def finish3(fmu_bytes: bytes) -> bytes:
     return out.getvalue()
 
 
+def compile_loader3(model: str) -> tuple[bytes | None, str]:
+    """Compile the FMI 3.0 native loader for FMU ``model``.
+
+    Parameters
+    ----------
+    model : str
+        The FMU's model identifier (names pythonfmu3's binary beside the loader).
+
+    Returns
+    -------
+    binary : bytes or None
+        The shared library, or None if it could not be built here.
+    why : str
+        Empty on success, else why not (no C compiler, not Linux x86-64, compiler errors).
+    """
+    if not (sys.platform.startswith("linux") and sys.maxsize > 2**32):
+        return None, f"the native loader is built for {PLATFORM3} only, not {sys.platform}"
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        return None, f"no C compiler found (CC={cc!r})"
+    with tempfile.TemporaryDirectory(prefix="slewgear-loader3-") as tmp:
+        shutil.copyfile(LOADER3_SOURCE, Path(tmp) / LOADER3_SOURCE.name)
+        cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
+               f"-DPYTHONFMU_BINARY={json.dumps(inner_binary_name(model))}",
+               f"-DSLEWGEAR_BUILD_LIBPYTHON={json.dumps(build_libpython())}",
+               f"-DSLEWGEAR_PY_MINOR={sys.version_info.minor}",
+               "-o", "loader.so", LOADER3_SOURCE.name, "-ldl", "-lpthread"]
+        try:  # relative names: the binary does not depend on the temporary directory
+            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=120)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            return None, f"{cc} failed: {exc}"
+        out = Path(tmp) / "loader.so"
+        if proc.returncode != 0 or not out.is_file():
+            return None, f"{cc} failed:\n{proc.stdout}{proc.stderr}"
+        return out.read_bytes(), ""
+
+
+def _add_native_loader3(entries: dict, model: str) -> None:
+    """Put the FMI 3.0 loader in front of pythonfmu3's Linux binary."""
+    binary = f"binaries/{PLATFORM3}/{model}.so"
+    if binary not in entries:
+        return
+    loader, why = compile_loader3(model)
+    if loader is None:
+        warnings.warn(f"FMI 3.0 {model}.fmu: {why}; it keeps pythonfmu3's binary, which native "
+                      f"FMI hosts load only with libpython preloaded (LD_PRELOAD)",
+                      NativeLoaderWarning, stacklevel=4)
+        return
+    entries[f"binaries/{PLATFORM3}/{inner_binary_name(model)}"] = entries.pop(binary)
+    entries[binary] = loader
+    entries[f"sources/{LOADER3_SOURCE.name}"] = LOADER3_SOURCE.read_bytes()
+
+
 def _sources_mtime() -> float:
-    files = [*physics_dir().glob("*.py"), *FMI3_SOURCES.glob("*.py"), Path(__file__)]
+    files = [*physics_dir().glob("*.py"), *FMI3_SOURCES.glob("*.py"), Path(__file__),
+             LOADER3_SOURCE]
     return max(f.stat().st_mtime for f in files)
 
 
