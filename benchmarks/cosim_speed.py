@@ -11,7 +11,9 @@ For each shipped scenario over its full span (a benchmark, never a test):
    is still within 1 % of peak, with LSODA and with Radau, in-process and whole process (a
    fresh interpreter that loads the scenario, integrates and computes the output signals
    with ``slewgear.reference.simulate``);
-4. libcosim (fixed-step Jacobi) where Jacobi is stable at a step it can afford (>= 25 us).
+4. the model-exchange master (``coupling.algorithm: "model-exchange"``, LSODA on the FMI 3.0
+   FMUs), in-process and whole process;
+5. libcosim (fixed-step Jacobi) where Jacobi is stable at a step it can afford (>= 25 us).
 
 It prints one table and the ratios co-simulation / monolithic (whole process, LSODA and Radau)::
 
@@ -89,6 +91,7 @@ def monolithic(sc, rtol, method):
 def bench_scenario(name, repeat, libcosim):
     from orchestrator.cosim.comparison import compare, reference_for, worst
     from orchestrator.cosim.master import Master
+    from orchestrator.cosim.model_exchange import make_master
     from orchestrator.fmu.slave import InstancePool
     from orchestrator.scenario import load_scenario
 
@@ -113,6 +116,17 @@ def bench_scenario(name, repeat, libcosim):
     orchestrate = str(Path(sys.executable).with_name("orchestrate"))
     row["cosim_process"] = _whole_process([orchestrate, "run", str(path), "--no-plot", "--out",
                                            out], repeat, ROOT)
+    # the model-exchange master on the FMI 3.0 FMUs (issue 18), same scenario otherwise
+    raw = json.loads(path.read_text())
+    raw["coupling"] = {"algorithm": "model-exchange"}
+    me_path = Path(out) / f"{name}_me.json"
+    me_path.write_text(json.dumps(raw))
+    me = load_scenario(me_path)
+    make_master(me).run()  # first use: FMI 3 builds, extraction
+    row["me_inproc"], me_res = _median_wall(lambda: make_master(me).run(), repeat)
+    row["me_signal"], row["me_error"] = error_of(me_res.t, me_res.data)
+    row["me_process"] = _whole_process([orchestrate, "run", str(me_path), "--no-plot", "--out",
+                                        out + "_me"], repeat, ROOT)
     for method in ("LSODA", "Radau"):
         for rtol in TOLERANCES:  # the error, on the co-simulation's signal names
             ref = reference_for(sc, rtol=rtol, atol=rtol * 1e-3, method=method)
@@ -208,11 +222,14 @@ def main(argv=None) -> int:
         print(f"  co-simulation   cold {row['cosim_cold']:6.2f} s  warm {row['cosim_warm']:6.2f} s"
               f"  process {row['cosim_process']:6.2f} s  error {row['cosim_error']:7.3%} "
               f"({row['cosim_signal']})  {row['calls_per_step']:.1f} FMI calls/step")
+        print(f"  model exchange  in-process {row['me_inproc']:6.2f} s  process "
+              f"{row['me_process']:6.2f} s  error {row['me_error']:7.3%} ({row['me_signal']})")
         for m in ("LSODA", "Radau"):
             print(f"  monolithic {m:5s} rtol {row[m + '_rtol']:<6g} in-process "
                   f"{row[m + '_inproc']:6.2f} s  process {row[m + '_process']:6.2f} s  error "
                   f"{row[m + '_error']:7.3%}  co-sim/monolithic (process) "
-                  f"{row['cosim_process'] / row[m + '_process']:5.2f}")
+                  f"{row['cosim_process'] / row[m + '_process']:5.2f}, model exchange/"
+                  f"monolithic {row['me_process'] / row[m + '_process']:5.2f}")
         if "libcosim" in row:
             lc = row["libcosim"]
             print("  libcosim Jacobi " + (lc if isinstance(lc, str) else
