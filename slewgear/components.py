@@ -717,7 +717,7 @@ class SetpointComponent(Component):
                    "omega, zeta. Outputs the set-point angle and rate; no inputs.")
     ports = (
         _par("profile", "1", "base profile: 0 step, 1 cycloidal ramp, 2 s-curve (3-4-5 "
-             "polynomial)", 0, integer=True, lo=0, hi=2),
+             "polynomial)", 1, integer=True, lo=0, hi=2),
         _par("shaper", "1", "input shaper: 0 none, 1 ZV, 2 ZVD", 0, integer=True, lo=0, hi=2),
         _par("theta_start", "rad", "set-point before the move", 0.0),
         _par("theta_target", "rad", "set-point after the move", np.pi / 2),

@@ -51,9 +51,9 @@ def _result_dir(repo, model):
 def _component_run(model, in_csv, opt):
     """Run the component in-process as a fixed-step importer would, from the _in.csv."""
     comp = COMPONENTS[model]()
-    signals = read_csv(in_csv)
-    t_in = signals["time"]
     inputs = [p.name for p in comp.ports if p.causality == "input"]
+    signals = read_csv(in_csv) if inputs else None  # no inputs: no _in.csv
+    t_in = signals["time"] if inputs else None
     outputs = [p.name for p in comp.ports if p.causality == "output"]
     start, stop, step = opt["StartTime"], opt["StopTime"], opt["StepSize"]
 
@@ -103,8 +103,9 @@ def test_every_model_has_an_experiment():
 def test_files_are_written_for_every_model(vendor_repo, built_fmus, model):
     repo, written = vendor_repo
     d = _fmu_root(repo) / model
-    names = [f"{model}.fmu", f"{model}_in.csv", f"{model}_ref.csv", f"{model}_ref.opt",
-             "README.md"]
+    has_inputs = any(p.causality == "input" for p in COMPONENTS[model].ports)
+    names = [f"{model}.fmu", *([f"{model}_in.csv"] if has_inputs else []), f"{model}_ref.csv",
+             f"{model}_ref.opt", "README.md"]
     assert written[model] == [d / n for n in names]
     assert all(p.is_file() for p in written[model])
     assert not list(d.glob("*.part"))  # atomic writes leave no temporaries
@@ -121,6 +122,9 @@ def test_csv_files_follow_the_cross_check_rules(vendor_repo, model):
     exp = EXPERIMENTS[model]
     for suffix, names in (("_in.csv", inputs), ("_ref.csv", outputs)):
         path = d / f"{model}{suffix}"
+        if not names:  # an FMU without inputs has no _in.csv (the rules make it optional)
+            assert not path.exists()
+            continue
         assert path.stat().st_size < 1e6
         lines = path.read_text().splitlines()
         # header: every name quoted, exactly the model description's names, time first
@@ -211,6 +215,8 @@ def test_reference_agrees_with_an_in_process_component_run(vendor_repo, model):
 def test_inputs_in_csv_are_the_experiment(vendor_repo):
     repo, _ = vendor_repo
     for model, exp in EXPERIMENTS.items():
+        if not exp.inputs:
+            continue
         sig = read_csv(_fmu_root(repo) / model / f"{model}_in.csv")
         assert tuple(sig["time"]) == exp.times
         for name, values in exp.inputs.items():

@@ -129,24 +129,38 @@ EXPERIMENTS: dict[str, Experiment] = {
             "The single-beam regulator E = G (x - x_ref) (default Table 2b gains, theta_ref = "
             "pi/2, no saturation) fed a state ramp: theta from 0 to pi/2 and the modal "
             "coordinates from 0 to 1e-3, -5e-4 and 2e-4 m over 1 s, with the rates equal to the "
-            "slopes of the ramps. E is algebraic in the inputs and so piecewise linear in time."),
+            "slopes of the ramps. E is algebraic in the inputs and so piecewise linear in time. "
+            "The set-point inputs theta_ref_in and theta_ref_dot_in are held at 0: with the "
+            "default reference_source = 0 the regulator uses the theta_ref parameter."),
         times=(0.0, 1.0),
-        inputs=_ramps({"theta": _HALF_PI, "q[1]": 1e-3, "q[2]": -5e-4, "q[3]": 2e-4},
-                      {"theta_dot": "theta", "q_dot[1]": "q[1]", "q_dot[2]": "q[2]",
-                       "q_dot[3]": "q[3]"}),
+        inputs={**_ramps({"theta": _HALF_PI, "q[1]": 1e-3, "q[2]": -5e-4, "q[3]": 2e-4},
+                         {"theta_dot": "theta", "q_dot[1]": "q[1]", "q_dot[2]": "q[2]",
+                          "q_dot[3]": "q[3]"}),
+                "theta_ref_in": (0.0, 0.0), "theta_ref_dot_in": (0.0, 0.0)},
     ),
     "ArticulatedController": Experiment(
         description=(
             "The two-beam regulator E = G (x - x_ref) (default Table 5b gains, theta_ref[1] = "
             "theta_ref[2] = pi/2, no saturation) fed a state ramp: theta[1] from 0 to pi/2, "
             "theta[2] from 0 to pi/4 and the modal coordinates from 0 to 1e-3, -5e-4, 5e-4 and "
-            "-2e-4 m over 1 s, with the rates equal to the slopes of the ramps."),
+            "-2e-4 m over 1 s, with the rates equal to the slopes of the ramps. The set-point "
+            "inputs are held at 0 (unused with the default reference_source = 0)."),
         times=(0.0, 1.0),
-        inputs=_ramps({"theta[1]": _HALF_PI, "theta[2]": math.pi / 4, "q[1]": 1e-3,
-                       "q[2]": -5e-4, "q[3]": 5e-4, "q[4]": -2e-4},
-                      {"theta_dot[1]": "theta[1]", "theta_dot[2]": "theta[2]",
-                       "q_dot[1]": "q[1]", "q_dot[2]": "q[2]", "q_dot[3]": "q[3]",
-                       "q_dot[4]": "q[4]"}),
+        inputs={**_ramps({"theta[1]": _HALF_PI, "theta[2]": math.pi / 4, "q[1]": 1e-3,
+                          "q[2]": -5e-4, "q[3]": 5e-4, "q[4]": -2e-4},
+                         {"theta_dot[1]": "theta[1]", "theta_dot[2]": "theta[2]",
+                          "q_dot[1]": "q[1]", "q_dot[2]": "q[2]", "q_dot[3]": "q[3]",
+                          "q_dot[4]": "q[4]"}),
+                **{f"theta_ref{d}_in[{j}]": (0.0, 0.0) for d in ("", "_dot") for j in (1, 2)}},
+    ),
+    "Setpoint": Experiment(
+        description=(
+            "The set-point generator with its default parameters: a cycloidal ramp from 0 to "
+            "pi/2 rad over T = 2 s starting at t = 0, no shaper; theta_ref and theta_ref_dot "
+            "are functions of time only (it has no inputs), sampled at every communication "
+            "point over the first second."),
+        times=(0.0, 1.0),
+        inputs={},
     ),
 }
 """The cross-check experiment of every built-in FMU, by model identifier."""
