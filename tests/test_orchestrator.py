@@ -14,7 +14,7 @@ from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = sorted(p.stem for p in (ROOT / "scenarios").glob("*_beam_*.json")
-                   if "optimize" not in p.stem)
+                   if "optimize" not in p.stem and "study" not in p.stem)
 
 
 def variant(tmp_path, name, **changes):

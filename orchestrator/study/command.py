@@ -108,8 +108,14 @@ def _spec(args):
 
 
 def _fingerprint(spec) -> str:
-    blob = json.dumps({"study": spec.scenario.raw["study"], "search": spec.search,
-                       "robustness": spec.robustness,
+    """What makes a log this study's (its ``robustness`` settings excluded).
+
+    The section, the search settings, the families and their evaluations. Robustness runs
+    after the search, each draw an evaluation cached under its own key, so ``--resume
+    --robustness N`` may add them to a finished study.
+    """
+    section = {k: v for k, v in spec.scenario.raw["study"].items() if k != "robustness"}
+    blob = json.dumps({"study": section, "search": spec.search,
                        "families": [f.name for f in spec.families],
                        "evaluation": [f.problem.evaluation.raw for f in spec.families]},
                       sort_keys=True, default=str)

@@ -99,7 +99,8 @@ def plot_fronts(fronts: dict, knees: dict, seeds: dict, path) -> None:
         if rec is None or not rec.get("terms"):
             continue
         p, s = objectives_of(rec)
-        ax.plot([s], [p * 1e3], "kX^sD"[j % 5], ms=9, mfc="none", mew=1.5,
+        ax.plot([s], [p * 1e3], linestyle="none", marker="PX^sD"[j % 5], color="k", ms=9,
+                mfc="none", mew=1.5,
                 label=f"seed: {name}" + ("" if rec.get("feasible") else " (infeasible)"))
     ax.set_xlabel("2 % settling time [s]")
     ax.set_ylabel("peak |q[1]| [mm]")
