@@ -530,8 +530,9 @@ class _OptimizeSection:
         raw["experiment"] = dict(raw["experiment"], stop=stop, step=self.step)
         if "coupling" in self.evaluation_spec:
             raw["coupling"] = copy.deepcopy(self.evaluation_spec["coupling"])
-        outputs = list(self.scenario.outputs)
-        raw["outputs"] = outputs + [s for s in self.signals if s not in outputs]
+        # only what the objective and constraints read: every other recorded output costs
+        # reads and derived-output work on each step (the report's 8 s case runs record all)
+        raw["outputs"] = list(self.signals) or list(self.scenario.outputs)
         try:
             return parse_scenario(raw, self.scenario.source,
                                   resolve_fmu=fmu_files.__getitem__), fmu_files
