@@ -193,9 +193,8 @@ def _libcosim(sc, error_of):
     n = int(round((sc.stop - sc.start) / h))
     every = int(round(sc.coupling.step / h))
     t, data = [], {ref: [] for ref in sc.outputs}
-    for k in range(0, n + 1, every):
-        if k:
-            ex.step(step_count=every)
+    for k in range(every, n + 1, every):  # libcosim initialises in its first step: no t = 0
+        ex.step(step_count=every)
         t.append(sc.start + k * h)
         for ref in sc.outputs:
             inst, var = ref.split(".", 1)
