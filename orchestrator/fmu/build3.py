@@ -25,10 +25,8 @@ from __future__ import annotations
 import datetime
 import hashlib
 import io
-import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -45,7 +43,7 @@ from ..errors import BuildError, NativeLoaderWarning
 from ..files import atomic_write_bytes
 from ..shipped import CHECKOUT, facades_dir
 from .build import default_build_dir
-from .native import build_libpython, inner_binary_name
+from .native import compile_loader, inner_binary_name
 
 __all__ = ["Fmu3Spec", "FMUS3", "FMI3_SOURCES", "LOADER3_SOURCE", "PLATFORM3", "TOKEN_FILE",
            "build_fmu3", "build_all3", "compile_loader3", "ensure_built3", "default_build_dir3"]
@@ -192,24 +190,7 @@ def compile_loader3(model: str) -> tuple[bytes | None, str]:
     """
     if not (sys.platform.startswith("linux") and sys.maxsize > 2**32):
         return None, f"the native loader is built for {PLATFORM3} only, not {sys.platform}"
-    cc = os.environ.get("CC", "cc")
-    if shutil.which(cc) is None:
-        return None, f"no C compiler found (CC={cc!r})"
-    with tempfile.TemporaryDirectory(prefix="slewgear-loader3-") as tmp:
-        shutil.copyfile(LOADER3_SOURCE, Path(tmp) / LOADER3_SOURCE.name)
-        cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall",
-               f"-DPYTHONFMU_BINARY={json.dumps(inner_binary_name(model))}",
-               f"-DSLEWGEAR_BUILD_LIBPYTHON={json.dumps(build_libpython())}",
-               f"-DSLEWGEAR_PY_MINOR={sys.version_info.minor}",
-               "-o", "loader.so", LOADER3_SOURCE.name, "-ldl", "-lpthread"]
-        try:  # relative names: the binary does not depend on the temporary directory
-            proc = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=120)
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            return None, f"{cc} failed: {exc}"
-        out = Path(tmp) / "loader.so"
-        if proc.returncode != 0 or not out.is_file():
-            return None, f"{cc} failed:\n{proc.stdout}{proc.stderr}"
-        return out.read_bytes(), ""
+    return compile_loader(model, source=LOADER3_SOURCE)
 
 
 def _add_native_loader3(entries: dict, model: str) -> None:

@@ -127,7 +127,8 @@ def variables_header(model: str, variables) -> str:
     return "\n".join(lines) + "\n"
 
 
-def compile_loader(model: str, variables=None) -> tuple[bytes | None, str]:
+def compile_loader(model: str, variables=None, source: Path = LOADER_SOURCE
+                   ) -> tuple[bytes | None, str]:
     """Compile the loader for FMU ``model``.
 
     Parameters
@@ -138,6 +139,9 @@ def compile_loader(model: str, variables=None) -> tuple[bytes | None, str]:
         The model's variables (:func:`variables_of`): the loader then refuses get/set calls
         with unknown or wrongly typed value references, on outputs, and on fixed parameters
         after initialisation. Without them it checks no value reference.
+    source : Path
+        The loader's C source: the FMI 2.0 loader, or the FMI 3.0 one
+        (``fmus/native/slewgear_loader3.c``, built by :mod:`.build3`).
 
     Returns
     -------
@@ -152,8 +156,8 @@ def compile_loader(model: str, variables=None) -> tuple[bytes | None, str]:
     if shutil.which(cc) is None:
         return None, f"no C compiler found (CC={cc!r})"
     with tempfile.TemporaryDirectory(prefix="slewgear-loader-") as tmp:
-        src = Path(tmp) / LOADER_SOURCE.name
-        shutil.copyfile(LOADER_SOURCE, src)
+        src = Path(tmp) / source.name
+        shutil.copyfile(source, src)
         table = []
         if variables is not None:
             (Path(tmp) / VARIABLES_HEADER).write_text(variables_header(model, variables))
