@@ -193,6 +193,13 @@ def _interface_jacobian(Y, u, r) -> np.ndarray:
     return J
 
 
+def _depth_range(h: float, min_step: float, max_step) -> tuple[int, int]:
+    """Smallest and largest ``d`` of substeps ``h / 2**d`` within ``[min_step, max_step]``."""
+    h_max = min(h, float(max_step if max_step is not None else h))
+    d_min = max(0, math.ceil(math.log2(h / h_max) - 1e-12))
+    return d_min, max(d_min, math.floor(math.log2(h / min_step) + 1e-12))
+
+
 class StepDoubling:
     """A communication step split into ``2**d`` equal substeps, ``d`` by step doubling.
 
@@ -218,9 +225,7 @@ class StepDoubling:
 
     def step(self, m, t: float, h: float) -> None:
         """One communication step of master ``m`` from ``t`` by ``h``."""
-        h_max = min(h, float(self.max_step if self.max_step is not None else h))
-        d_min = max(0, math.ceil(math.log2(h / h_max) - 1e-12))
-        d_max = max(d_min, math.floor(math.log2(h / self.min_step) + 1e-12))
+        d_min, d_max = _depth_range(h, self.min_step, self.max_step)
         d = min(max(d_min, self.depth - 1), d_max)
         states = m.save_states()
         try:
@@ -283,9 +288,7 @@ class InputExtrapolation:
 
     def step(self, m, t: float, h: float) -> None:
         """One communication step of master ``m`` from ``t`` by ``h``."""
-        h_max = min(h, float(self.max_step if self.max_step is not None else h))
-        d_min = max(0, math.ceil(math.log2(h / h_max) - 1e-12))
-        d_max = max(d_min, math.floor(math.log2(h / self.min_step) + 1e-12))
+        d_min, d_max = _depth_range(h, self.min_step, self.max_step)
         d = d_max if self.depth is None else min(max(d_min, self.depth), d_max)
         n_fine = 2**d_max
         i = 0
