@@ -24,7 +24,8 @@ import numpy as np
 from .gears import GearLaw
 from .params import MotorParams
 
-__all__ = ["DriveOutput", "drive_coefficients", "drive_torque", "drive_output", "delivered_torque"]
+__all__ = ["DriveOutput", "drive_coefficients", "drive_torque", "drive_output", "delivered_torque",
+           "linearized_drive_plant"]
 
 
 @dataclass(frozen=True)
@@ -177,3 +178,48 @@ def drive_output(motor: MotorParams, gear: GearLaw, voltage, theta, theta_dot) -
 def delivered_torque(out: DriveOutput, theta_ddot):
     """Full torque on the joint, ``tau_drive - j*theta_ddot`` [N.m], given the acceleration."""
     return out.torque - out.reflected_inertia * np.asarray(theta_ddot, dtype=float)
+
+
+def linearized_drive_plant(structure, gears, motors=None, angle: float = 0.0):
+    """The structure's linear model driven through its drives, the commands ``E`` as inputs.
+
+    The gear ratio is held at its value at ``angle`` on every joint; each drive then adds its
+    reflected inertia ``j`` to the joint, damps the joint rate by ``c`` (back-emf and drag) and
+    turns the command into the torque ``b*E`` (:func:`drive_coefficients`). With ``motors``
+    None the drive is the pinned ideal one, ``tau = E/N_g`` (no inertia, no damping).
+
+    Parameters
+    ----------
+    structure : Structure
+        :class:`~slewgear.beam.SingleBeam` or :class:`~slewgear.articulated.ArticulatedBeams`
+        (its :meth:`linearized` model, seed Section 3.4).
+    gears : sequence of GearLaw
+        One per joint.
+    motors : sequence of MotorParams, optional
+        One per joint; None for the ideal drive.
+    angle : float
+        Joint angle (on every joint) at which the gear ratio is held [rad].
+
+    Returns
+    -------
+    A : ndarray, shape (n_states, n_states)
+        State matrix with the drives' inertia and damping [1/s, 1/s2].
+    B : ndarray, shape (n_states, n_joints)
+        Input matrix, one column per command [1/(V.s2) for a DC drive].
+    """
+    nj, n = structure.n_joints, structure.n_dof
+    if len(gears) != nj or (motors is not None and len(motors) != nj):
+        raise ValueError(f"expected one gear (and motor) per joint ({nj}) but found "
+                         f"{len(gears)} gears" + ("" if motors is None else
+                                                  f" and {len(motors)} motors"))
+    b, c, j = np.empty(nj), np.zeros(nj), np.zeros(nj)
+    for k in range(nj):
+        ratio, slope = gears[k].ratio_and_slope(angle)
+        if motors is None:
+            b[k] = 1.0 / ratio
+        else:
+            b[k], c[k], j[k] = drive_coefficients(motors[k], ratio, slope, 0.0)
+    A, B = structure.linearized(j)
+    A = A.copy()
+    A[n:, n:n + nj] -= B[n:, :] * c  # the damping acts on the joint rates
+    return A, B * b

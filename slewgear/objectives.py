@@ -301,24 +301,12 @@ def closed_loop_spectral_abscissa(structure, gains, gears, motors=None,
     float
         Stable when < 0 [1/s].
     """
-    from .drive import drive_coefficients
+    from .drive import linearized_drive_plant
 
     G = np.atleast_2d(np.asarray(gains, dtype=float))
-    nj, n = structure.n_joints, structure.n_dof
     worst = -np.inf
     for angle in angles:
-        b = np.empty(nj)
-        c = np.zeros(nj)
-        j = np.zeros(nj)
-        for k in range(nj):
-            ratio, slope = gears[k].ratio_and_slope(angle)
-            if motors is None:
-                b[k] = 1.0 / ratio
-            else:
-                b[k], c[k], j[k] = drive_coefficients(motors[k], ratio, slope, 0.0)
-        A, B = structure.linearized(j)
-        A = A.copy()
-        A[n:, n:nj + n] -= B[n:, :] * c  # back-emf damping on the joint rates
-        poles = np.linalg.eigvals(A + B @ (b[:, None] * G))
+        A, B = linearized_drive_plant(structure, gears, motors, angle)
+        poles = np.linalg.eigvals(A + B @ G)
         worst = max(worst, float(np.max(poles.real)))
     return worst

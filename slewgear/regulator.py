@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
-__all__ = ["LQRResult", "lqr", "design_gain", "regulator_command"]
+__all__ = ["LQRResult", "lqr", "design_gain", "design_drive_gain", "regulator_command"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,51 @@ def design_gain(structure, Q, R, joint_inertia=None) -> LQRResult:
     LQRResult
     """
     A, B = structure.linearized(joint_inertia)
+    return lqr(A, B, Q, R)
+
+
+def design_drive_gain(structure, gears, Q, R, motors=None, angle: float = 0.0) -> LQRResult:
+    """LQR on the structure driven through its drives, the commands ``E`` as inputs.
+
+    Where :func:`design_gain` designs on unit joint torques (the seed's plant, which is the
+    drive only when the drive is ideal with ``N_g = 1``), this designs on what the regulator
+    actually commands: each joint's motor turns ``E`` into ``b*E``, damps the joint by the
+    back-emf ``c`` and adds its rotor inertia ``j``, at the gear ratio of the joint ``angle``
+    (:func:`slewgear.drive.linearized_drive_plant`). For a DC motor this is the fair design:
+    the unit-torque plant knows neither the back-emf damping nor the reflected inertia.
+
+    Parameters
+    ----------
+    structure : Structure
+        :class:`~slewgear.beam.SingleBeam` or :class:`~slewgear.articulated.ArticulatedBeams`.
+    gears : sequence of GearLaw
+        One per joint.
+    Q, R : array_like
+        Weights on the state ``eps = [xi, xi_dot]`` and on the commands [1/V2].
+    motors : sequence of MotorParams, optional
+        One per joint; None for the pinned ideal drive ``tau = E/N_g``.
+    angle : float
+        Joint angle at which the gear ratio is held [rad].
+
+    Returns
+    -------
+    LQRResult
+        The gain ``G`` maps the state error to the commands [V per state unit].
+
+    Examples
+    --------
+    >>> from slewgear.beam import SingleBeam
+    >>> from slewgear.gears import CircularGear
+    >>> from slewgear.params import BeamParams
+    >>> sb = SingleBeam(BeamParams())
+    >>> Q, R = np.diag([80.0, 1e-3, 1e-3, 1e-3, 100.0, 1e-3, 1e-3, 1e-3]), np.eye(1)
+    >>> ideal = design_drive_gain(sb, [CircularGear()], Q, R)
+    >>> bool(np.allclose(ideal.G, design_gain(sb, Q, R).G))
+    True
+    """
+    from .drive import linearized_drive_plant
+
+    A, B = linearized_drive_plant(structure, gears, motors, angle)
     return lqr(A, B, Q, R)
 
 

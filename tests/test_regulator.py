@@ -54,3 +54,63 @@ def test_lqr_rejects_bad_shapes_and_weights():
         lqr(np.eye(3), [[0], [1]], np.eye(2), [[1.0]])
     with pytest.raises(ValueError, match="R: expected a positive definite"):
         lqr([[0, 1], [0, 0]], [[0], [1]], np.eye(2), [[0.0]])
+
+
+# -- the drive plant (the regulator designed on what it commands) --------------------------------
+
+def _dc_motor():
+    from slewgear.params import TABLE1A_MOTOR
+    return TABLE1A_MOTOR
+
+
+def test_the_drive_plant_scales_the_inputs_damps_the_joint_and_adds_the_rotor():
+    from slewgear.drive import drive_coefficients, linearized_drive_plant
+    from slewgear.gears import HyperbolicGear
+
+    sb, motor = SingleBeam(BeamParams()), _dc_motor()
+    gear = HyperbolicGear(0.153083, 1.81478)
+    ratio, slope = gear.ratio_and_slope(0.0)
+    b, c, j = drive_coefficients(motor, ratio, slope, 0.0)
+    A, B = linearized_drive_plant(sb, [gear], [motor])
+    A0, B0 = sb.linearized([j])
+    n = sb.n_dof
+    np.testing.assert_allclose(B, B0 * b, rtol=1e-14)
+    expected = A0.copy()
+    expected[n:, n] -= B0[n:, 0] * c     # only the joint rate's column moves
+    np.testing.assert_allclose(A, expected, rtol=1e-14)
+    # the ideal drive at this gear: tau = E / N_g, no rotor, no damping
+    Ai, Bi = linearized_drive_plant(sb, [gear])
+    np.testing.assert_allclose(Ai, sb.linearized()[0], rtol=1e-14)
+    np.testing.assert_allclose(Bi, sb.linearized()[1] / ratio, rtol=1e-14)
+
+
+def test_a_gain_designed_on_the_dc_plant_places_its_lqr_poles_there():
+    """The unit-torque design knows neither the back-emf damping nor the rotor, so on the DC
+    plant its poles are not the ones it was designed for; the drive design's are."""
+    from slewgear.drive import linearized_drive_plant
+    from slewgear.gears import CircularGear
+    from slewgear.regulator import design_drive_gain
+
+    sb, motor, gear = SingleBeam(BeamParams()), _dc_motor(), CircularGear()
+    A, B = linearized_drive_plant(sb, [gear], [motor])
+    drive = design_drive_gain(sb, [gear], paper.TABLE2A_Q, paper.TABLE2A_R, motors=[motor])
+    seed = design_gain(sb, paper.TABLE2A_Q, paper.TABLE2A_R)
+
+    def poles(G):
+        p = np.linalg.eigvals(A + B @ G)
+        return p[np.argsort(np.abs(p))]
+
+    np.testing.assert_allclose(poles(drive.G), drive.poles, rtol=1e-8)
+    assert np.all(drive.poles.real < 0)
+    assert not np.allclose(poles(seed.G), seed.poles, rtol=1e-2)
+    # the motor damps the hub itself, so the drive design asks for less rate feedback
+    n = sb.n_dof
+    assert abs(drive.G[0, n]) < 0.8 * abs(seed.G[0, n])
+
+
+def test_the_drive_plant_wants_one_gear_and_motor_per_joint():
+    from slewgear.drive import linearized_drive_plant
+    from slewgear.gears import CircularGear
+
+    with pytest.raises(ValueError, match="one gear"):
+        linearized_drive_plant(ArticulatedBeams(BeamParams(n_modes=2)), [CircularGear()])

@@ -436,3 +436,60 @@ def test_an_accurate_run_records_a_blow_up_instead_of_raising():
     assert rec["status"] == "failed" or "left the finite range" in rec["message"] \
         or "diverged" in rec["message"]
     assert rec["constraints"]["stable"] < 0  # the static screen says why
+
+
+# -- a family's own regulator -----------------------------------------------------------------
+
+DC_STUDY = ROOT / "scenarios" / "single_beam_dc_study.json"
+
+
+def test_a_family_regulator_designs_on_the_dc_drive_plant():
+    """regulator_drive changes only the plant; its gains are the LQR of the DC plant at the
+    family's motor and gear, where regulator's are the seed's unit-torque design."""
+    from orchestrator.cosim.comparison import component_for
+    from slewgear import design_gain
+    from slewgear.regulator import design_drive_gain
+
+    spec = study_spec(parse_scenario(json.loads(DC_STUDY.read_text()), DC_STUDY))
+    fams = {f.name: f for f in spec.families}
+    unit, drive = fams["regulator"].problem, fams["regulator_drive"].problem
+    assert unit.regulator.get("plant", "unit_torque") == "unit_torque"
+    assert drive.regulator["plant"] == "drive"
+    assert drive.regulator["Q"] == unit.regulator["Q"]          # merged over study.regulator
+    design = {"lqr.Q[1]": 800.0, "lqr.Q[5]": 30.0}
+    params = drive.parameters(design)
+    G = np.array([[params[f"controller.G[1,{k}]"] for k in range(1, 9)]])
+    sc = drive.scenario.with_parameters({"drive.gear_law": 0})
+    motor = component_for(sc, "drive")
+    Q = np.array(unit.regulator["Q"])
+    Q[0], Q[4] = 800.0, 30.0
+    R = np.diag(unit.regulator["R"])
+    beam = component_for(sc, "beam").structure
+    np.testing.assert_allclose(G, design_drive_gain(beam, [motor.gear], np.diag(Q), R,
+                                                    motors=[motor.motor]).G, rtol=1e-12)
+    theirs = unit.parameters(design)
+    assert not np.allclose(G, [[theirs[f"controller.G[1,{k}]"] for k in range(1, 9)]],
+                           rtol=1e-2)
+    np.testing.assert_allclose([[theirs[f"controller.G[1,{k}]"] for k in range(1, 9)]],
+                               design_gain(beam, np.diag(Q), R).G, rtol=1e-12)
+
+
+def test_a_family_regulator_needs_the_study_regulator():
+    raw = json.loads(SHIPPED.read_text())
+    del raw["study"]["regulator"]
+    del raw["study"]["families"]["regulator"]
+    for fam in raw["study"]["families"].values():
+        fam["variables"] = [v for v in fam["variables"] if not v["name"].startswith("lqr.")]
+    raw["study"]["families"]["shaping"]["regulator"] = {"plant": "drive"}
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, SHIPPED))
+    assert "$.study.families.shaping.regulator" in {p.path for p in info.value.problems}
+
+
+def test_a_bad_family_regulator_is_reported_at_the_family():
+    raw = json.loads(DC_STUDY.read_text())
+    raw["study"]["families"]["regulator_drive"]["regulator"] = {"plant": "voltage"}
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, DC_STUDY))
+    assert any(p.path.startswith("$.study.families.regulator_drive.regulator")
+               for p in info.value.problems), [p.path for p in info.value.problems]

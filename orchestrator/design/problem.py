@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from slewgear.regulator import design_gain
+from slewgear.regulator import design_drive_gain, design_gain
 
 from ..cosim.comparison import component_for
 from ..errors import FmuDescriptionError, Problem, ScenarioError
@@ -119,7 +119,8 @@ class DesignProblem:
     constraints : tuple of dict
         Constraints (defaults filled in), each with a unique ``name``.
     regulator : dict or None
-        ``{"controller", "Q", "R"}`` when the regulator is parameterised by LQR weights.
+        ``{"controller", "Q", "R", "plant"}`` when the regulator is parameterised by LQR
+        weights; ``plant`` is ``"unit_torque"`` (the seed's) or ``"drive"``.
     method : str
         ``"SLSQP"``, ``"trust-constr"`` or ``"differential_evolution"``.
     options : dict
@@ -169,7 +170,9 @@ class DesignProblem:
         """Design values -> the FMU parameters to set, ``{"instance.variable": value}``.
 
         With a ``regulator`` section the LQR weights become the controller gains
-        ``G[i,k]`` (LQR on the beam's linearised unit-torque plant, :mod:`slewgear.regulator`).
+        ``G[i,k]``: LQR on the beam's linearised unit-torque plant (``plant`` ``"unit_torque"``,
+        the seed's), or on the beam driven through the reference's drives at the design's
+        motor and gear parameters (``"drive"``), :mod:`slewgear.regulator`.
         """
         params = {k: v for k, v in design.items() if not k.startswith(LQR_INSTANCE + ".")}
         if self.regulator is not None:
@@ -181,12 +184,34 @@ class DesignProblem:
                 if m:
                     (Q if m.group(1) == "Q" else R)[int(m.group(2)) - 1] = value
             structure = self._structure(params)
-            G = design_gain(structure, np.diag(Q), np.diag(R)).G
+            if self.regulator.get("plant", "unit_torque") == "drive":
+                drives = self._drives(params)
+                G = design_drive_gain(structure, [d.gear for d in drives], np.diag(Q),
+                                      np.diag(R), motors=[d.motor for d in drives]).G
+            else:
+                G = design_gain(structure, np.diag(Q), np.diag(R)).G
             ctrl = self.regulator["controller"]
             for i in range(G.shape[0]):
                 for k in range(G.shape[1]):
                     params[f"{ctrl}.G[{i + 1},{k + 1}]"] = float(G[i, k])
         return params
+
+    def _drives(self, params):
+        """The reference's drive components at the design's parameters.
+
+        A drive without design parameters is built once; one with them (a gear family) each
+        time, as every design has its own.
+        """
+        out = []
+        for drive in self.scenario.reference["drives"]:
+            own = {k: v for k, v in params.items() if k.startswith(drive + ".")}
+            if own:
+                out.append(component_for(self.scenario.with_parameters(own), drive))
+                continue
+            if drive not in self._structure_cache:
+                self._structure_cache[drive] = component_for(self.scenario, drive)
+            out.append(self._structure_cache[drive])
+        return out
 
     def _structure(self, params):
 

@@ -200,8 +200,9 @@ class _Paths:
             (re.compile(r"^\$\.optimize\.constraints\[(\d+)\](.*)$"),
              lambda m: (f"$.study.constraints[{m[1]}]{m[2]}" if int(m[1]) < n_common else
                         f"{f}.constraints[{int(m[1]) - n_common}]{m[2]}")),
-            (re.compile(r"^\$\.optimize\.regulator(.*)$"),
-             lambda m: f"$.study.regulator{m[1]}"),
+            (re.compile(r"^\$\.optimize\.regulator(\.([A-Za-z_]+).*)?$"),
+             lambda m: (f"{f}.regulator{m[1]}" if m[2] in fam.get("regulator", {})
+                        else f"$.study.regulator{m[1] or ''}")),
             (re.compile(r"^\$\.optimize\.evaluation(.*)$"),
              lambda m: f"$.study.{evaluation}{m[1]}"),
             (re.compile(r"^\$\.connections\[(\d+)\](.*)$"),
@@ -246,7 +247,12 @@ def _family_problem(scenario: Scenario, name: str, fam: dict, study: dict, resol
                 + copy.deepcopy(fam.get("constraints", [])),
                 "algorithm": {"method": "differential_evolution"}}
     if "regulator" in study:
-        optimize["regulator"] = copy.deepcopy(study["regulator"])
+        optimize["regulator"] = {**copy.deepcopy(study["regulator"]),
+                                 **copy.deepcopy(fam.get("regulator", {}))}
+    elif "regulator" in fam:
+        return None, [Problem(f"$.study.families.{name}.regulator",
+                              "expected a study.regulator section for this family to change, "
+                              "but found none")]
     if accurate:
         optimize["evaluation"] = accurate_evaluation(study)
     elif "evaluation" in study:
