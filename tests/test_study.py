@@ -81,8 +81,10 @@ def test_shipped_two_beam_and_dc_studies_resolve():
                          ("single_beam_dc_study", ("drive",))):
         path = ROOT / "scenarios" / f"{name}.json"
         spec = study_spec(parse_scenario(json.loads(path.read_text()), path))
-        assert [f.name for f in spec.families] == ["regulator", "shaping", "hyperbolic",
-                                                   "hyperbolic_convex", "freeform_convex"]
+        dc_only = ["regulator_drive"] if len(drives) == 1 else []
+        assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping",
+                                                   "hyperbolic", "hyperbolic_convex",
+                                                   "freeform_convex"]
         free = spec.families[-1]
         assert len(free.monotone) == len(drives)  # one knot sequence per drive
         assert {f"convex:{d}" for d in drives} <= set(free.problem.constraint_names())
