@@ -231,6 +231,15 @@ def test_negative_workers_are_refused_in_one_line(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_replay_only_needs_resume(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert study_main([str(tiny(tmp_path)), "--out", str(out), "--replay-only"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "orchestrate study: --replay-only: expected --resume (it reports what the log of a "
+        "study holds)"]
+    assert not out.exists()
+
+
 def test_a_family_named_twice_is_refused(tmp_path, capsys):
     """Issue 22 item 11: --families regulator,regulator was accepted."""
     assert study_main([str(tiny(tmp_path)), "--out", str(tmp_path / "o"), "--families",
@@ -309,4 +318,14 @@ def test_resume_with_a_larger_budget_goes_on_and_counts_every_run(tmp_path):
     profiles = {r["design"]["setpoint.profile"] for r in after
                 if "setpoint.profile" in r.get("design", {})}
     assert profiles and profiles <= {1, 2}
+    # --replay-only with a larger cap searches nothing new: the report of what the log holds
+    assert study_main(args + ["--generations", "5", "--resume", "--replay-only"]) == 0
+    replayed = (out / "evaluations.jsonl").read_text().splitlines()
+    assert len(replayed) == len(after)
+    three = json.loads((out / "study.json").read_text())
+    assert three["families"]["shaping"]["generations"] == 2
+    assert three["families"]["shaping"]["log_ended"] is True
+    assert three["families"]["shaping"]["hypervolume"] == two["families"]["shaping"][
+        "hypervolume"]
+    assert "**no** (the log ends there: --replay-only)" in (out / "report.md").read_text()
 

@@ -195,6 +195,26 @@ def test_run_family_records_the_hypervolume_of_every_generation_and_stops_on_it(
     assert [r["key"] for r in short.records] == [r["key"] for r in run.records[:16]]
 
 
+def test_a_replayed_search_stops_where_the_log_ends():
+    """--replay-only: the evaluator raises LogEnded at the first generation the log lacks;
+    the family keeps the generations before it, not converged, and says why."""
+    from orchestrator.design.optimizer import LogEnded
+
+    class _Log(_FakeEvaluator):
+        def records(self, points):
+            if self.calls == 3:
+                raise LogEnded("8 of the 8 designs asked for are not in the log")
+            return super().records(points)
+
+    family = _Family(problem=_Problem())
+    search = {"population": 8, "generations": 60, "seed": 1,
+              "convergence": {"tolerance": 0.005, "window": 3}}
+    run = run_family(family, _Log(), search, (0.1, 8.0), progress=False)
+    full = run_family(family, _FakeEvaluator(), search, (0.1, 8.0), progress=False)
+    assert run.log_ended and run.converged is None and run.generations == 3
+    assert run.history == full.history[:3]
+
+
 # -- categorical variables -----------------------------------------------------------------------
 
 def test_a_categorical_variable_owns_equal_slices_of_the_search_coordinate():

@@ -45,7 +45,7 @@ from ..files import sha256_file
 from . import cluster
 from .evaluation import evaluate, make_task
 
-__all__ = ["FAILED_VALUE", "LOCAL_DASHBOARD", "BudgetExhausted", "Evaluator", "OptimizeResult",
+__all__ = ["FAILED_VALUE", "LOCAL_DASHBOARD", "BudgetExhausted", "Evaluator", "LogEnded", "OptimizeResult",
            "fd_points", "optimize", "start_client"]
 
 FAILED_VALUE = 1e10
@@ -54,6 +54,10 @@ FAILED_VALUE = 1e10
 
 class BudgetExhausted(Exception):  # noqa: N818 - a signal, not an error
     """The evaluation budget (``algorithm.max_evaluations``) is used up."""
+
+
+class LogEnded(Exception):  # noqa: N818 - a signal, not an error
+    """A log-only evaluator was asked for a design its log does not hold."""
 
 
 LOCAL_DASHBOARD = "127.0.0.1:0"
@@ -159,6 +163,9 @@ class Evaluator:
     should_stop : callable or None
         Checked before each batch and after each completed evaluation (once it is logged);
         when it returns True the evaluator raises KeyboardInterrupt.
+    log_only : bool
+        Simulate nothing: a batch with a design the log does not hold raises
+        :class:`LogEnded` (a report of what a stopped search found, without searching on).
     """
 
     problem: object
@@ -167,6 +174,7 @@ class Evaluator:
     progress: object = None
     budget: int | None = None
     should_stop: object = None
+    log_only: bool = False
     cache: dict = field(default_factory=dict)
     requested: dict = field(default_factory=dict)  # key -> record, in request order
     new: int = 0
@@ -189,6 +197,11 @@ class Evaluator:
         """Records of ``points`` (search coordinates), evaluating the uncached in parallel."""
         self._check_stop()
         tasks = [self.task(np.asarray(x, dtype=float)) for x in points]
+        if self.log_only:
+            missing = sum(t["key"] not in self.cache for t in tasks)
+            if missing:
+                raise LogEnded(f"{missing} of the {len(tasks)} designs asked for are not in "
+                               f"the log")
         fresh = [t["key"] for t in tasks if t["key"] not in self.requested]
         fresh = list(dict.fromkeys(fresh))
         short = None

@@ -54,7 +54,8 @@ before it is reported or drawn.
 resuming: after a crash or kill -9 run the same command with --resume: NSGA-II replays the
 designs it asked for from the log and simulates only the rest. The budget (--population,
 --generations, search.convergence) and the robustness draws may change on --resume: a larger
---generations goes on where the first run stopped.
+--generations goes on where the first run stopped. --resume --replay-only searches nothing
+new: it reports what the log holds (each family up to the last generation the log completes).
 """
 
 
@@ -73,6 +74,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output directory (default: output_dir)")
     p.add_argument("--resume", action="store_true",
                    help="continue from DIR/evaluations.jsonl")
+    p.add_argument("--replay-only", action="store_true",
+                   help="with --resume: search nothing new; each family replays its "
+                        "generations from the log and stops where the log ends (reported as "
+                        "not converged); the front, knees, seed cases and draws are still "
+                        "simulated accurately. A report of a study stopped partway")
     p.add_argument("--robustness", type=int, metavar="N",
                    help="re-simulate each knee, and each design the answer compares, under N "
                         "seeded parameter draws (default: study.robustness.draws)")
@@ -90,6 +96,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _spec(args):
+    if args.replay_only and not args.resume:
+        raise _Refused(f"{_PROG}: --replay-only: expected --resume (it reports what the log "
+                       f"of a study holds)")
     if args.workers is not None and args.workers < 0:
         raise _Refused(f"{_PROG}: --workers: expected a whole number >= 0 but found "
                        f"{args.workers}")
@@ -272,7 +281,7 @@ def _run(args, spec, out: Path, client, log, stop, clock) -> int:
     seeds = _seed_records(spec, client, log, stop)
     runs, fronts, pairs = {}, {}, {}
     for fam in spec.families:
-        ev = Evaluator(fam.problem, client, log, should_stop=stop)
+        ev = Evaluator(fam.problem, client, log, should_stop=stop, log_only=args.replay_only)
         runs[fam.name] = run_family(fam, ev, spec.search, spec.reference, progress,
                                     on_generation=clock.save)
         fronts[fam.name], pairs[fam.name] = _resimulated_front(

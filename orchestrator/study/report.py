@@ -52,6 +52,7 @@ def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds) -> 
         k = knees.get(fam.name)
         entry = {"kind": kinds[fam.name], "evaluations": len(recs),
                  "generations": run.generations, "converged": run.converged,
+                 "log_ended": run.log_ended,
                  "hypervolume": run.history,
                  "feasible": sum(bool(r.get("feasible")) for r in recs.values()),
                  "statuses": {st: sum(r.get("status") == st for r in recs.values())
@@ -110,6 +111,7 @@ def _convergence(fams) -> list[str]:
     for fam, e in fams.items():
         hv = ", ".join(f"{h['hypervolume']:.4f}" for h in e["hypervolume"][-4:])
         conv = (f"yes (generation {e['converged']})" if e["converged"] else
+                "**no** (the log ends there: --replay-only)" if e.get("log_ended") else
                 "**no** (generation cap)")
         lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} |")
     return lines + [""]

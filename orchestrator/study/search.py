@@ -58,7 +58,10 @@ class FamilyRun:
         Per generation: ``generation``, ``evaluations`` (distinct designs so far),
         ``front`` (its size) and ``hypervolume``.
     converged : int or None
-        The generation at which the convergence rule stopped the family (None: the cap).
+        The generation at which the convergence rule stopped the family (None: the cap, or
+        the end of the log).
+    log_ended : bool
+        A log-only search (``--replay-only``) stopped where the log ends.
     """
 
     family: object
@@ -66,6 +69,7 @@ class FamilyRun:
     generations: int = 0
     history: list = field(default_factory=list)
     converged: int | None = None
+    log_ended: bool = False
 
 
 def to_problem_coordinates(family, x) -> np.ndarray:
@@ -181,6 +185,8 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
     from pymoo.problems.static import StaticProblem
     from tqdm import tqdm
 
+    from ..design.optimizer import LogEnded
+
     problem = family.problem
     names = problem.constraint_names()
     n = len(problem.variables)
@@ -201,6 +207,9 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         evaluator.progress = bar
         try:
             recs = evaluator.records([to_problem_coordinates(family, x) for x in X])
+        except LogEnded:
+            run.log_ended = True
+            break
         finally:
             if bar is not None:
                 bar.close()
