@@ -45,8 +45,8 @@ from ..files import sha256_file
 from . import cluster
 from .evaluation import evaluate, make_task
 
-__all__ = ["FAILED_VALUE", "LOCAL_DASHBOARD", "BudgetExhausted", "Evaluator", "LogEnded", "OptimizeResult",
-           "fd_points", "optimize", "start_client"]
+__all__ = ["FAILED_VALUE", "LOCAL_DASHBOARD", "BudgetExhausted", "Evaluator", "LogEnded",
+           "OptimizeResult", "fd_points", "optimize", "start_client"]
 
 FAILED_VALUE = 1e10
 """Objective the gradient methods see for a design that could not be simulated."""
