@@ -151,6 +151,10 @@ class LogError(ValueError):
     """The log file cannot be used (unreadable line in the middle, another problem's log)."""
 
 
+class RegulatorDesignError(ValueError):
+    """A design's LQR gains cannot be computed: the design fails, nothing is simulated."""
+
+
 # -- gear export ---------------------------------------------------------------------------------
 
 class GearInputError(ValueError):

@@ -513,3 +513,33 @@ def test_a_bad_family_regulator_is_reported_at_the_family():
         study_spec(parse_scenario(raw, DC_STUDY))
     assert any(p.path.startswith("$.study.families.regulator_drive.regulator")
                for p in info.value.problems), [p.path for p in info.value.problems]
+
+
+def test_a_design_whose_lqr_fails_is_a_failed_record_not_a_crash(monkeypatch, tmp_path):
+    """The two-beam study stopped with a traceback when scipy's Riccati solver gave up on one
+    shaping design; that design must be a failed evaluation, keyed and logged like any."""
+    import orchestrator.design.problem as problem_module
+    from orchestrator.design.evaluation import evaluate
+    from orchestrator.design.evaluation_log import EvaluationLog
+    from orchestrator.design.optimizer import Evaluator
+    from orchestrator.errors import RegulatorDesignError
+
+    def unsolvable(*_args, **_kwargs):
+        raise ValueError("the problem is very ill-conditioned")
+
+    spec = study_spec(parse_scenario(json.loads(SHIPPED.read_text()), SHIPPED))
+    problem = next(f for f in spec.families if f.name == "regulator").problem
+    x = problem.x0()
+    ok = Evaluator(problem, None, EvaluationLog.open(tmp_path / "a.jsonl", False)).task(x)
+    monkeypatch.setattr(problem_module, "design_gain", unsolvable)
+    with pytest.raises(RegulatorDesignError, match="LQR design of controller's gains failed"):
+        problem.parameters(problem.design(x))
+    task = Evaluator(problem, None, EvaluationLog.open(tmp_path / "b.jsonl", False)).task(x)
+    assert task["refused"] and task["key"] != ok["key"]
+    rec = evaluate(task)
+    assert rec["status"] == "failed" and not rec["feasible"]
+    assert "ill-conditioned" in rec["message"] and "Q = diag(" in rec["message"]
+    assert rec["objective"] is None and rec["terms"] == {}  # nothing was simulated
+    log = EvaluationLog.open(tmp_path / "c.jsonl", False)
+    [logged] = Evaluator(problem, None, log).records([x])
+    assert logged["status"] == "failed" and log.records[-1]["key"] == task["key"]

@@ -48,6 +48,7 @@ from ..errors import (
     EXIT_USAGE,
     EvaluationError,
     LogError,
+    RegulatorDesignError,
 )
 from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
@@ -212,7 +213,10 @@ def _simulate_cases(client, problem, result, progress: bool, stop) -> dict:
     raw = {"scenario": scenario_raw, "fmu_files": fmu_files,
            "objective": list(problem.objective)}
     cases = dict(sc.cases)
-    cases["start"] = problem.parameters(problem.design(problem.x0()))
+    try:
+        cases["start"] = problem.parameters(problem.design(problem.x0()))
+    except RegulatorDesignError as exc:  # the search's record of it says so too
+        print(f"{_PROG}: report: the start design is not simulated: {exc}", file=sys.stderr)
     if result.best is not None:
         cases["optimized"] = result.best["parameters"]
     src = str(sc.source)

@@ -61,7 +61,7 @@ from slewgear.params import ParameterError
 
 from ..cosim.comparison import component_for
 from ..cosim.masters import accuracy, make_master
-from ..errors import CoSimulationError, DivergenceError, EvaluationError
+from ..errors import CoSimulationError, DivergenceError, EvaluationError, RegulatorDesignError
 from ..fmu.slave import FmuUnit, InstancePool, ModelExchangeUnit
 from ..scenario import ScenarioError, parse_scenario
 from .problem import constraint_names, files_resolver
@@ -95,8 +95,13 @@ def task_key(fmu_hashes: dict, evaluation_raw: dict, metrics: dict, parameters: 
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def make_task(problem, parameters: dict, fmu_hashes: dict) -> dict:
-    """The picklable task of one evaluation of ``problem`` at ``parameters``."""
+def make_task(problem, parameters: dict, fmu_hashes: dict, refused: str | None = None) -> dict:
+    """The picklable task of one evaluation of ``problem`` at ``parameters``.
+
+    ``refused`` is why the design cannot be simulated (its LQR design failed): the task then
+    carries the design variables as ``parameters`` and :func:`evaluate` records the failure
+    without simulating.
+    """
     ev = problem.evaluation
     metrics = {"objective": list(problem.objective), "constraints": list(problem.constraints)}
     raw = ev.raw
@@ -105,7 +110,8 @@ def make_task(problem, parameters: dict, fmu_hashes: dict) -> dict:
         inst["fmu"] = ""
     return {"key": task_key(fmu_hashes, portable, metrics, parameters), "raw": raw,
             "fmu_files": dict(problem.fmu_files), "source": str(ev.source),
-            "parameters": dict(parameters), "fmu_hashes": fmu_hashes, **metrics}
+            "parameters": dict(parameters), "fmu_hashes": fmu_hashes, **metrics,
+            **({} if refused is None else {"refused": refused})}
 
 
 def _scenario(task):
@@ -320,12 +326,16 @@ def evaluate(task: dict) -> dict:
     pool = worker_pool()
     values = {}
     try:
+        if task.get("refused"):
+            raise RegulatorDesignError(task["refused"])
         sc = base.with_parameters(task["parameters"])
         values.update(static_constraints(sc, task["constraints"]))
         _simulate(sc, pool, task, rec, values)
     except (ScenarioError, ParameterError) as exc:
         _check_files(inst.fmu for inst in base.instances.values())  # the file's, not the design's
         rec["status"], rec["message"] = "infeasible", f"parameters refused: {exc}"
+    except RegulatorDesignError as exc:
+        rec["status"], rec["message"] = "failed", str(exc)
     except (CoSimulationError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
         _check_files(inst.fmu for inst in base.instances.values())
         rec["status"], rec["message"] = "failed", f"{type(exc).__name__}: {exc}"

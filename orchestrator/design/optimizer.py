@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import EvaluationError
+from ..errors import EvaluationError, RegulatorDesignError
 from ..files import sha256_file
 from . import cluster
 from .evaluation import evaluate, make_task
@@ -191,7 +191,11 @@ class Evaluator:
     def task(self, x) -> dict:
         """The task of search point ``x``."""
         design = self.problem.design(x)
-        return make_task(self.problem, self.problem.parameters(design), self.hashes)
+        try:
+            parameters = self.problem.parameters(design)
+        except RegulatorDesignError as exc:  # a failed design, keyed on its variables
+            return make_task(self.problem, design, self.hashes, refused=str(exc))
+        return make_task(self.problem, parameters, self.hashes)
 
     def records(self, points) -> list[dict]:
         """Records of ``points`` (search coordinates), evaluating the uncached in parallel."""

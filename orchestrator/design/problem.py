@@ -20,7 +20,7 @@ import numpy as np
 from slewgear.regulator import design_drive_gain, design_gain
 
 from ..cosim.comparison import component_for
-from ..errors import FmuDescriptionError, Problem, ScenarioError
+from ..errors import FmuDescriptionError, Problem, RegulatorDesignError, ScenarioError
 from ..fmu import build
 from ..fmu.description import read_description
 from ..scenario import Scenario, parse_scenario
@@ -173,6 +173,11 @@ class DesignProblem:
         ``G[i,k]``: LQR on the beam's linearised unit-torque plant (``plant`` ``"unit_torque"``,
         the seed's), or on the beam driven through the reference's drives at the design's
         motor and gear parameters (``"drive"``), :mod:`slewgear.regulator`.
+
+        Raises
+        ------
+        RegulatorDesignError
+            If the LQR design fails for this design's weights.
         """
         params = {k: v for k, v in design.items() if not k.startswith(LQR_INSTANCE + ".")}
         if self.regulator is not None:
@@ -184,13 +189,20 @@ class DesignProblem:
                 if m:
                     (Q if m.group(1) == "Q" else R)[int(m.group(2)) - 1] = value
             structure = self._structure(params)
-            if self.regulator.get("plant", "unit_torque") == "drive":
-                drives = self._drives(params)
-                G = design_drive_gain(structure, [d.gear for d in drives], np.diag(Q),
-                                      np.diag(R), motors=[d.motor for d in drives]).G
-            else:
-                G = design_gain(structure, np.diag(Q), np.diag(R)).G
+            plant = self.regulator.get("plant", "unit_torque")
             ctrl = self.regulator["controller"]
+            try:
+                if plant == "drive":
+                    drives = self._drives(params)
+                    G = design_drive_gain(structure, [d.gear for d in drives], np.diag(Q),
+                                          np.diag(R), motors=[d.motor for d in drives]).G
+                else:
+                    G = design_gain(structure, np.diag(Q), np.diag(R)).G
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                raise RegulatorDesignError(
+                    f"the LQR design of {ctrl}'s gains failed on the {plant} plant with "
+                    f"Q = diag({', '.join(f'{q:.6g}' for q in Q)}), R = diag("
+                    f"{', '.join(f'{r:.6g}' for r in R)}): {exc}") from None
             for i in range(G.shape[0]):
                 for k in range(G.shape[1]):
                     params[f"{ctrl}.G[{i + 1},{k + 1}]"] = float(G[i, k])

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 from ..cosim.comparison import component_for
+from ..errors import RegulatorDesignError
 from .search import objectives_of
 
 __all__ = ["CIRCULAR", "CONVEX", "NONCIRCULAR", "family_kind", "best_at", "equal_settling",
@@ -110,7 +111,10 @@ def at_bounds(family, front) -> list[dict]:
 def _zero_weight(problem, design: dict, name: str) -> bool:
     """Whether the LQR weight ``name`` of ``design`` no longer changes the gains."""
     a = problem.parameters(design)
-    b = problem.parameters(dict(design, **{name: design[name] * 1e-3}))
+    try:
+        b = problem.parameters(dict(design, **{name: design[name] * 1e-3}))
+    except RegulatorDesignError:  # a smaller weight has no LQR: the weight matters
+        return False
     gains = [k for k in a if ".G[" in k]
     scale = max((abs(a[k]) for k in gains), default=0.0)
     return bool(gains) and max(abs(a[k] - b[k]) for k in gains) <= 1e-6 * scale
