@@ -231,6 +231,30 @@ def test_negative_workers_are_refused_in_one_line(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
+def test_a_family_added_on_resume_reuses_the_others_log(tmp_path):
+    """A study may gain a family on --resume: the families are not fingerprinted (their
+    designs are keyed in the log), so the first family's evaluations are served from the log;
+    what every family shares still is, so a changed constraint is refused."""
+    out = tmp_path / "out"
+    args = ["--out", str(out), "--workers", "0", "--no-progress"]
+    assert study_main([str(tiny(tmp_path, families=("regulator",)))] + args) == 0
+    first = (out / "evaluations.jsonl").read_text().splitlines()
+    assert study_main([str(tiny(tmp_path)), "--resume"] + args) == 0
+    after = (out / "evaluations.jsonl").read_text().splitlines()
+    assert after[: len(first)] == first
+    new = [json.loads(line) for line in after[len(first):]]
+    regulator = {json.loads(line)["key"] for line in first}
+    assert new and not {r["key"] for r in new} & regulator
+    result = json.loads((out / "study.json").read_text())
+    assert set(result["families"]) == {"regulator", "hyperbolic"}
+    raw = json.loads(tiny(tmp_path).read_text())
+    raw["study"]["constraints"][0]["fraction"] = 0.8
+    changed = tmp_path / "changed.json"
+    changed.write_text(json.dumps(raw))
+    assert study_main([str(changed), "--resume"] + args) == 2
+
+
 def test_replay_only_needs_resume(tmp_path, capsys):
     out = tmp_path / "o"
     assert study_main([str(tiny(tmp_path)), "--out", str(out), "--replay-only"]) == 2

@@ -53,8 +53,9 @@ before it is reported or drawn.
 
 resuming: after a crash or kill -9 run the same command with --resume: NSGA-II replays the
 designs it asked for from the log and simulates only the rest. The budget (--population,
---generations, search.convergence) and the robustness draws may change on --resume: a larger
---generations goes on where the first run stopped. --resume --replay-only searches nothing
+--generations, search.convergence), the robustness draws and the families (a new one, a
+widened box) may change on --resume: a larger --generations goes on where the first run
+stopped, a new family is searched while the others come from the log. --resume --replay-only searches nothing
 new: it reports what the log holds (each family up to the last generation the log completes).
 """
 
@@ -136,17 +137,22 @@ def _spec(args):
     return spec
 
 
-_UNFINGERPRINTED = ("search", "robustness", "comparison")
-"""Parts of the study section a resume may change: the budget, the draws, the report."""
+_UNFINGERPRINTED = ("search", "robustness", "comparison", "families")
+"""Parts of the study section a resume may change: the budget, the draws, the report, and
+the families (one may be added, or its box widened, without searching the others again)."""
 
 
 def _fingerprint(spec) -> str:
     """What makes a log this study's: the scenario and its study section, but for the budget.
 
-    The log is a cache of evaluations keyed by everything they depend on, so a resume may
-    change what only decides how many are asked for (population, generations, convergence,
-    seed), the robustness draws (run after the search, each draw cached under its own key),
-    the comparison's settling times, and which families run.
+    The log is a cache of evaluations keyed by everything they depend on (the FMUs' sha256,
+    the evaluation scenario, the objectives and constraints, the design's parameters), so a
+    resume may change what only decides which designs are asked for: the budget (population,
+    generations, convergence, seed), the robustness draws (each draw cached under its own
+    key), the comparison's settling times, and the families (a new family, or a family's
+    changed box, asks for designs the log does not hold, which are simulated; the others'
+    are served from the log). What every family shares (the scenario, objectives,
+    constraints, regulator, evaluation and accurate masters) is fingerprinted.
     """
     raw = {k: v for k, v in spec.scenario.raw.items() if k not in ("output_dir", "study")}
     raw["study"] = {k: v for k, v in spec.scenario.raw["study"].items()
