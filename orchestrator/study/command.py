@@ -55,8 +55,9 @@ resuming: after a crash or kill -9 run the same command with --resume: NSGA-II r
 designs it asked for from the log and simulates only the rest. The budget (--population,
 --generations, search.convergence), the robustness draws and the families (a new one, a
 widened box) may change on --resume: a larger --generations goes on where the first run
-stopped, a new family is searched while the others come from the log. --resume --replay-only searches nothing
-new: it reports what the log holds (each family up to the last generation the log completes).
+stopped, a new family is searched while the others come from the log. --resume
+--replay-only searches nothing new: it reports what the log holds (each family up to the
+last generation the log completes).
 """
 
 
