@@ -82,7 +82,8 @@ def test_shipped_two_beam_and_dc_studies_resolve():
         path = ROOT / "scenarios" / f"{name}.json"
         spec = study_spec(parse_scenario(json.loads(path.read_text()), path))
         dc_only = ["regulator_drive"] if len(drives) == 1 else []
-        assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping",
+        two_only = ["shaping_ratio"] if len(drives) == 2 else []
+        assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping", *two_only,
                                                    "hyperbolic", "hyperbolic_convex",
                                                    "freeform_convex"]
         free = spec.families[-1]
