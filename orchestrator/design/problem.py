@@ -147,7 +147,7 @@ class DesignProblem:
     seed: int
     max_evaluations: int | None
     fmu_files: dict = field(default_factory=dict)
-    _structure_cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _component_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def names(self) -> list[str]:
@@ -209,31 +209,29 @@ class DesignProblem:
         return params
 
     def _drives(self, params):
-        """The reference's drive components at the design's parameters.
-
-        A drive without design parameters is built once; one with them (a gear family) each
-        time, as every design has its own.
-        """
-        out = []
-        for drive in self.scenario.reference["drives"]:
-            own = {k: v for k, v in params.items() if k.startswith(drive + ".")}
-            if own:
-                out.append(component_for(self.scenario.with_parameters(own), drive))
-                continue
-            if drive not in self._structure_cache:
-                self._structure_cache[drive] = component_for(self.scenario, drive)
-            out.append(self._structure_cache[drive])
-        return out
+        """The reference's drive components at the design's parameters."""
+        return [self._component(d, params, keep_variants=False)
+                for d in self.scenario.reference["drives"]]
 
     def _structure(self, params):
+        """The reference beam's structure at the design's parameters."""
+        return self._component(self.scenario.reference["beam"], params).structure
 
-        beam = self.scenario.reference["beam"]
-        own = {k: v for k, v in params.items() if k.startswith(beam + ".")}
-        key = tuple(sorted(own.items()))
-        if key not in self._structure_cache:
-            sc = self.scenario.with_parameters(own) if own else self.scenario
-            self._structure_cache[key] = component_for(sc, beam).structure
-        return self._structure_cache[key]
+    def _component(self, name, params, keep_variants: bool = True):
+        """The built-in instance ``name``'s component with the design's parameters of it.
+
+        Built once without design parameters of its own; with them, kept per value when
+        ``keep_variants`` (the beam: a family rarely varies it), else built each time (a gear
+        family's drives: every design has its own, and keeping them would grow without end).
+        """
+        own = {k: v for k, v in params.items() if k.startswith(name + ".")}
+        key = (name, *sorted(own.items()))
+        if key in self._component_cache:
+            return self._component_cache[key]
+        comp = component_for(self.scenario.with_parameters(own) if own else self.scenario, name)
+        if keep_variants or not own:
+            self._component_cache[key] = comp
+        return comp
 
     def constraint_names(self) -> list[str]:
         """Names of the scalar constraint functions (feasible when >= 0), in order."""
