@@ -60,6 +60,16 @@ def lqr(A, B, Q, R) -> LQRResult:
     ------
     ValueError
         If the shapes do not match or R is not positive definite.
+    numpy.linalg.LinAlgError
+        If no stabilising Riccati solution can be computed, with and without balancing.
+
+    Notes
+    -----
+    The Riccati equation is solved with :func:`scipy.linalg.solve_continuous_are`, which
+    balances the Hamiltonian pencil first. Weights spread over twelve decades (an optimiser's
+    corners) can make that balanced pencil too far from Schur form for the reordering; the
+    equation is then solved again without balancing, and that solution is kept only if its
+    backward error is below ``1e-10`` (:data:`RICCATI_BACKWARD_ERROR`).
 
     Examples
     --------
@@ -77,10 +87,45 @@ def lqr(A, B, Q, R) -> LQRResult:
                          f"found A {A.shape}, Q {Q.shape}, R {R.shape}")
     if np.any(np.linalg.eigvalsh(0.5 * (R + R.T)) <= 0):
         raise ValueError(f"R: expected a positive definite weight but found {R.tolist()}")
-    P = solve_continuous_are(A, B, Q, R)
+    P = _stabilising_riccati(A, B, Q, R)
     K = np.linalg.solve(R, B.T @ P)
     poles = np.linalg.eigvals(A - B @ K)
     return LQRResult(G=-K, K=K, P=P, poles=poles[np.argsort(np.abs(poles))])
+
+
+RICCATI_BACKWARD_ERROR = 1e-10
+"""Largest relative backward error accepted from the unbalanced retry of the Riccati solve.
+
+The residual ``A'P + PA - P B R^-1 B' P + Q`` is measured against the size of its terms (1-norms),
+which is what a backward-stable solver makes small (about 1e-16 with balancing, about 1e-12
+without on the corners where balancing fails); 1e-10 leaves a factor 30 and refuses a P
+off by 0.1 % (which measures about 1e-9 on the two-beam plant, stiff to 1,350 rad/s).
+"""
+
+
+def _stabilising_riccati(A, B, Q, R) -> np.ndarray:
+    """The stabilising Riccati solution, solved again without balancing where balancing fails."""
+    try:
+        return solve_continuous_are(A, B, Q, R)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        balanced_failure = str(exc)
+        try:
+            P = solve_continuous_are(A, B, Q, R, balanced=False)
+        except (ValueError, np.linalg.LinAlgError):
+            raise np.linalg.LinAlgError(balanced_failure) from None
+    S = B @ np.linalg.solve(R, B.T)
+    residual = A.T @ P + P @ A - P @ S @ P + Q
+    norm = lambda M: np.linalg.norm(M, 1)  # noqa: E731
+    scale = 2 * norm(A) * norm(P) + norm(P @ S @ P) + norm(Q)
+    error = norm(residual) / scale if scale > 0 else norm(residual)
+    stable = np.all(np.linalg.eigvals(A - S @ P).real < 0)
+    if not (np.all(np.isfinite(P)) and error <= RICCATI_BACKWARD_ERROR and stable):
+        raise np.linalg.LinAlgError(
+            f"the Riccati equation could not be solved: with balancing, {balanced_failure}; "
+            f"without, the solution has a backward error of {error:.1e} (at most "
+            f"{RICCATI_BACKWARD_ERROR:.0e} accepted) and is "
+            f"{'stabilising' if stable else 'not stabilising'}")
+    return P
 
 
 def design_gain(structure, Q, R, joint_inertia=None) -> LQRResult:

@@ -56,6 +56,69 @@ def test_lqr_rejects_bad_shapes_and_weights():
         lqr([[0, 1], [0, 0]], [[0], [1]], np.eye(2), [[0.0]])
 
 
+# Weights at the two-beam study's box corners (Q[5] and Q[9..12] at 1e7, Q[3], Q[4], Q[6] at 1e-5):
+# at R[2] = 10**log10(5e4) (what a log-scaled variable at its 5e4 bound gives) scipy's balanced
+# Riccati solve gives up ("too far from generalized Schur form"). Such knife-edge weights are rare
+# (1 of 2,000 R[2] values here, 1 of 8,755 designs in the two-beam study) but an NSGA-II search
+# that sits on its bounds meets them.
+CORNER_Q = np.diag([0.25, 0.1, 1e-5, 1e-5, 1e7, 1e-5, 0.25, 0.1, 1e7, 1e7, 1e7, 1e7])
+CORNER_R2 = 49999.99999999999
+
+
+def test_lqr_solves_a_corner_that_the_balanced_riccati_solve_gives_up_on():
+    from scipy.linalg import solve_continuous_are
+
+    A, B = ArticulatedBeams(BeamParams(n_modes=2)).linearized()
+    R = np.diag([500.0, CORNER_R2])
+    try:
+        solve_continuous_are(A, B, CORNER_Q, R)
+        pytest.skip("this scipy/LAPACK solves the corner with balancing; the retry is covered by "
+                    "test_lqr_retries_without_balancing_and_keeps_only_a_true_solution")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        assert "Schur" in str(exc)
+    r = lqr(A, B, CORNER_Q, R)
+    assert np.all(r.poles.real < 0)
+    # The gain is continuous in the weights: 2 % either side of R[2], where the balanced solve
+    # works, the gains differ by 0.2 % of their size (1e-2 leaves a factor 5).
+    for r2 in (4.9e4, 5.1e4):
+        near = lqr(A, B, CORNER_Q, np.diag([500.0, r2]))
+        assert np.abs(near.K - r.K).max() < 1e-2 * np.abs(r.K).max()
+
+
+def test_lqr_retries_without_balancing_and_keeps_only_a_true_solution(monkeypatch):
+    from scipy.linalg import solve_continuous_are
+
+    import slewgear.regulator as regulator
+
+    A, B = ArticulatedBeams(BeamParams(n_modes=2)).linearized()
+    Q, R = paper.TABLE5A_Q, paper.TABLE5A_R
+    expected = lqr(A, B, Q, R)
+    calls = []
+
+    def balancing_fails(*args, balanced=True):
+        calls.append(balanced)
+        if balanced:
+            raise ValueError("too far from generalized Schur form")
+        return solve_continuous_are(*args, balanced=False)
+
+    monkeypatch.setattr(regulator, "solve_continuous_are", balancing_fails)
+    np.testing.assert_allclose(lqr(A, B, Q, R).K, expected.K, rtol=1e-8)
+    assert calls == [True, False]
+
+    # an unbalanced "solution" 0.1 % off is refused, not used
+    monkeypatch.setattr(regulator, "solve_continuous_are",
+                        lambda *a, balanced=True: (_ for _ in ()).throw(ValueError("Schur"))
+                        if balanced else 1.001 * solve_continuous_are(*a, balanced=False))
+    with pytest.raises(np.linalg.LinAlgError, match=r"backward error of .* \(at most 1e-10"):
+        lqr(A, B, Q, R)
+
+
+def test_lqr_refuses_a_pair_with_no_stabilising_solution():
+    # an unstable mode the input cannot reach: no stabilising P exists, balanced or not
+    with pytest.raises(np.linalg.LinAlgError):
+        lqr([[1.0, 0.0], [0.0, -1.0]], [[0.0], [1.0]], np.eye(2), [[1.0]])
+
+
 # -- the drive plant (the regulator designed on what it commands) --------------------------------
 
 def _dc_motor():

@@ -69,8 +69,9 @@ def problems_of(raw):
 
 def test_shipped_study_resolves_every_family():
     spec = study_spec(parse_scenario(json.loads(SHIPPED.read_text()), SHIPPED))
-    assert [f.name for f in spec.families] == ["regulator", "shaping", "hyperbolic",
-                                               "hyperbolic_convex", "freeform_convex"]
+    assert [f.name for f in spec.families] == ["regulator", "shaping", "shaping_ratio",
+                                               "hyperbolic", "hyperbolic_convex",
+                                               "freeform_convex"]
     free = spec.families[-1]
     assert len(free.monotone) == 1 and len(free.monotone[0]) == 4
     assert "convex:drive" in free.problem.constraint_names()
@@ -82,10 +83,15 @@ def test_shipped_two_beam_and_dc_studies_resolve():
         path = ROOT / "scenarios" / f"{name}.json"
         spec = study_spec(parse_scenario(json.loads(path.read_text()), path))
         dc_only = ["regulator_drive"] if len(drives) == 1 else []
-        two_only = ["shaping_ratio"] if len(drives) == 2 else []
-        assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping", *two_only,
-                                                   "hyperbolic", "hyperbolic_convex",
-                                                   "freeform_convex"]
+        assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping",
+                                                   "shaping_ratio", "hyperbolic",
+                                                   "hyperbolic_convex", "freeform_convex"]
+        # the free-ratio circular baseline varies every drive's step-down box; on the DC drive
+        # its LQR is designed on the drive plant at that ratio
+        ratio = next(f for f in spec.families if f.name == "shaping_ratio").problem
+        assert {f"{d}.Np" for d in drives} <= set(ratio.names)
+        plant = ratio.regulator.get("plant", "unit_torque")
+        assert plant == ("drive" if dc_only else "unit_torque")
         free = spec.families[-1]
         assert len(free.monotone) == len(drives)  # one knot sequence per drive
         assert {f"convex:{d}" for d in drives} <= set(free.problem.constraint_names())
