@@ -14,7 +14,7 @@ import pytest
 from orchestrator.design.evaluation import constraint_values, objective_terms
 from orchestrator.design.problem import DesignVariable, design_problem
 from orchestrator.scenario import ScenarioError, parse_scenario
-from orchestrator.study.answer import CIRCULAR, CONVEX, answer, at_bounds, moved
+from orchestrator.study.answer import CIRCULAR, CONVEX, answer, at_bounds, moved, nesting
 from orchestrator.study.fronts import front, knee
 from orchestrator.study.search import (
     converged_at,
@@ -369,6 +369,62 @@ def test_answer_compares_the_best_circular_and_convex_designs_at_each_time():
     assert rows[2.5]["gain"] == pytest.approx(0.05 / 0.09 - 1)
     assert rows[3.0]["circular"]["family"] == "shape"
     assert rows[4.0]["convex"]["key"] == "c2" and rows[4.0]["gain"] > 0
+
+
+def test_a_family_behind_one_its_box_holds_is_listed_where_it_is():
+    @dataclass
+    class Fam:
+        name: str
+        contains: tuple = ()
+
+    fronts = {"ratio": [rec("a", 0.09, 2.5), rec("b", 0.0321, 4.0)],
+              "shaping": [rec("c", 0.0306, 4.0), rec("d", 0.05, 3.0), rec("e", 0.2, 2.0)]}
+    families = [Fam("ratio", ("shaping",)), Fam("shaping")]
+    [pair] = nesting(families, fronts, (1.0, 2.0, 2.5, 3.0, 4.0))
+    assert (pair["outer"], pair["inner"]) == ("ratio", "shaping")
+    # 1 s: neither settles; 2 s: only the inner; 2.5 s: the outer is below; 3 and 4 s: above
+    assert pair["behind"] == [{"settling": 2.0, "outer": None, "inner": 0.2},
+                              {"settling": 3.0, "outer": 0.09, "inner": 0.05},
+                              {"settling": 4.0, "outer": 0.0321, "inner": 0.0306}]
+    assert nesting(families, {"ratio": fronts["ratio"]}, (4.0,)) == []  # inner not run
+    from orchestrator.study.report import _nesting
+
+    text = "\n".join(_nesting([pair]))
+    assert ("| ratio | shaping | 2 s (none settled; 0.2 m); 3 s (0.09 against 0.05 m, +80.0 %); "
+            "4 s (0.0321 against 0.0306 m, +4.9 %) |") in text
+    ahead = nesting(families, {"ratio": [rec("e", 0.03, 3.0)], "shaping": fronts["shaping"]},
+                    (3.0, 4.0))
+    assert ahead[0]["behind"] == [] and "none (converged against it)" in "\n".join(
+        _nesting(ahead))
+
+
+def test_the_shipped_free_ratio_family_holds_the_1_to_1_shaping_family(spec):
+    ratio = next(f for f in spec.families if f.name == "shaping_ratio")
+    assert ratio.contains == ("shaping",)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda f: f["shaping_ratio"].update(contains=["nope"]),
+     "expected another family of the study"),
+    (lambda f: f["shaping_ratio"].update(contains=["shaping_ratio"]),
+     "expected another family of the study"),
+    (lambda f: f["shaping_ratio"].update(contains=["hyperbolic"]),
+     "expected hyperbolic's design variable drive.c1 among shaping_ratio's"),
+    (lambda f: f["shaping_ratio"]["variables"][8].update(upper=3.0),
+     "expected shaping_ratio's box of setpoint.T to hold shaping's [0.2, 6] but found [0.2, 3]"),
+    (lambda f: f["shaping_ratio"]["variables"][11].update(choices=[0, 1]),
+     "expected shaping_ratio's box of setpoint.shaper to hold shaping's [1, 2] but found [0, 1]"),
+    (lambda f: f["shaping_ratio"].update(regulator={"plant": "drive"}),
+     "expected shaping's LQR design (plant 'unit_torque') in shaping_ratio but found 'drive'"),
+])
+def test_a_contains_claim_the_boxes_do_not_bear_is_refused_at_its_place(change, message):
+    raw = json.loads(SHIPPED.read_text())
+    change(raw["study"]["families"])
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, SHIPPED))
+    found = [(p.path, p.message) for p in info.value.problems]
+    assert any(path == "$.study.families.shaping_ratio.contains[0]" and message in text
+               for path, text in found), found
 
 
 def test_variables_on_a_bound_are_listed(spec):

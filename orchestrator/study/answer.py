@@ -17,7 +17,7 @@ from ..errors import RegulatorDesignError
 from .search import objectives_of
 
 __all__ = ["CIRCULAR", "CONVEX", "NONCIRCULAR", "family_kind", "best_at", "equal_settling",
-           "answer", "at_bounds", "BOUND_FRACTION", "moved", "robust_verdict"]
+           "answer", "nesting", "at_bounds", "BOUND_FRACTION", "moved", "robust_verdict"]
 
 CIRCULAR, CONVEX, NONCIRCULAR = "circular", "noncircular, convex", "noncircular, not convex"
 """The kinds of family: circular gears; noncircular and manufacturable; noncircular only."""
@@ -80,6 +80,48 @@ def answer(fronts: dict, kinds: dict, limits) -> list[dict]:
         row["gain"] = (None if circ is None or conv is None
                        else conv["tip_peak"] / circ["tip_peak"] - 1.0)
         out.append(row)
+    return out
+
+
+def nesting(families, fronts: dict, limits) -> list[dict]:
+    """Where a family's front lies above the front of a family its box holds.
+
+    A family that ``contains`` another can reach every design of the other's, so at every
+    settling time its smallest peak should be at most the other's. Where it is larger (or
+    where only the other has a design settled by then), its search has not found designs in
+    its own box: its front is not converged there, whatever the hypervolume rule says.
+
+    Parameters
+    ----------
+    families : sequence of Family
+        The study's families (their ``contains``).
+    fronts : dict
+        Family -> re-simulated front; a pair is checked only when both were run.
+    limits : sequence of float
+        Settling times [s].
+
+    Returns
+    -------
+    list of dict
+        One per checked pair: ``outer``, ``inner`` and ``behind``, a list of ``settling``,
+        ``outer`` (its smallest peak, None if none settled by then) and ``inner`` [m].
+    """
+    out = []
+    for fam in families:
+        for inner in fam.contains:
+            if fam.name not in fronts or inner not in fronts:
+                continue
+            behind = []
+            for lim in limits:
+                b = best_at(fronts[inner], lim)
+                if b is None:
+                    continue
+                a = best_at(fronts[fam.name], lim)
+                peak_a = None if a is None else objectives_of(a)[0]
+                if peak_a is None or peak_a > objectives_of(b)[0]:
+                    behind.append({"settling": float(lim), "outer": peak_a,
+                                   "inner": objectives_of(b)[0]})
+            out.append({"outer": fam.name, "inner": inner, "behind": behind})
     return out
 
 

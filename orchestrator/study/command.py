@@ -22,7 +22,7 @@ from ..errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, EvaluationError, LogErro
 from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
-from .answer import answer, equal_settling, family_kind
+from .answer import answer, equal_settling, family_kind, nesting
 from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
 from .report import REPORT_TITLE, report_markdown, summary_json
@@ -322,6 +322,7 @@ def _run(args, spec, out: Path, client, log, stop, clock) -> int:
                 side["robustness"] = names[side["key"]]
     result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds)
     result["equal_settling"] = table
+    result["nesting"] = nesting(spec.families, fronts, spec.comparison)
     result["answer"] = answers
     result["wall_time"] = clock.elapsed
     result["runs"] = clock.runs(complete=True)

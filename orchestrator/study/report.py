@@ -159,6 +159,7 @@ def _answer(summary) -> list[str]:
              "| settled by [s] | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 1)]
     for lim, row in table.items():
         lines.append(f"| {lim} | " + " | ".join(_f(row.get(f)) for f in names) + " |")
+    lines += _nesting(summary.get("nesting", []))
     lines += ["", "## Is a noncircular gear worth it?", "",
               f"Best manufacturable noncircular gear ({CONVEX}) against the best design with "
               f"{CIRCULAR} gears, at each settling time; under the robustness draws when they "
@@ -195,6 +196,30 @@ def _answer(summary) -> list[str]:
         lines += ["", "- The best circular design has the smaller peak at every settling time "
                       "where both kinds have a design."]
     return lines + [""]
+
+
+def _nesting(pairs) -> list[str]:
+    """The check of each family against the families its box holds (``contains``)."""
+    if not pairs:
+        return []
+    lines = ["", "### Nested families", "",
+             "A family whose box holds another family's designs should have a front at or below "
+             "the other's at every settling time. Where it does not, its search has not found "
+             "designs its own box holds: its front is not converged there, whatever the "
+             "hypervolume rule says.", "",
+             "| family | holds the designs of | settling times where its front is above |",
+             "|---|---|---|"]
+    for pair in pairs:
+        cells = []
+        for b in pair["behind"]:
+            if b["outer"] is None:
+                cells.append(f"{b['settling']:g} s (none settled; {_f(b['inner'])} m)")
+            else:
+                cells.append(f"{b['settling']:g} s ({_f(b['outer'])} against "
+                             f"{_f(b['inner'])} m, {100 * (b['outer'] / b['inner'] - 1):+.1f} %)")
+        lines.append(f"| {pair['outer']} | {pair['inner']} | "
+                     f"{'; '.join(cells) if cells else 'none (converged against it)'} |")
+    return lines
 
 
 def _robustness(spec, summary) -> list[str]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import copy
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from ..design.problem import design_problem
 from ..errors import Problem, ScenarioError
@@ -64,6 +64,9 @@ class Family:
     accurate : DesignProblem or None
         The same problem, each design simulated with the study's ``accurate`` settings (the
         front points and the knee before they are reported).
+    contains : tuple of str
+        The families whose designs this family's box also holds (``contains``, checked by
+        name and box): its front must be at or below theirs.
     """
 
     name: str
@@ -71,6 +74,7 @@ class Family:
     problem: object
     monotone: tuple = ()
     accurate: object = None
+    contains: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -292,6 +296,68 @@ def _monotone(name: str, fam: dict, problem) -> tuple[tuple, list]:
     return tuple(out), problems
 
 
+def _box_holds(outer, inner) -> bool:
+    """True when the design variable ``outer``'s box holds every value ``inner``'s may take."""
+    if inner.choices or outer.choices:
+        return set(inner.choices) <= set(outer.choices) and bool(inner.choices)
+    return outer.lower <= inner.lower and inner.upper <= outer.upper
+
+
+def _lqr_design(problem) -> dict:
+    """How a family designs its LQR gains, without the weights (the controller, the plant)."""
+    if problem.regulator is None:
+        return {}
+    return {"plant": "unit_torque", **{k: v for k, v in problem.regulator.items()
+                                       if k not in ("Q", "R")}}
+
+
+def _with_contains(families: list, declared: list, problems: list) -> list:
+    """The families with their ``contains`` checked: other families, boxes held by this one's.
+
+    What can be checked without simulating is checked: each named family exists, designs its
+    LQR gains in the same way (the same controller and design plant), and each of its design
+    variables is one of this family's with a box at least as wide (a categorical variable: at
+    least its choices). That the extra variables of this family can take the
+    other's fixed values (shaping_ratio's step-down ratio the 1:1 drive's) is the file's claim.
+    """
+    by_name = {f.name: f for f in families}
+    out = []
+    for fam in families:
+        names = fam.spec.get("contains", [])
+        mine = {v.name: v for v in fam.problem.variables}
+        for i, other in enumerate(names):
+            path = f"$.study.families.{fam.name}.contains[{i}]"
+            inner = by_name.get(other)
+            if other in declared and other != fam.name and inner is None:
+                continue  # that family has problems of its own, reported at its place
+            if other == fam.name or inner is None:
+                known = [n for n in declared if n != fam.name]
+                problems.append(Problem(path, f"expected another family of the study "
+                                              f"({', '.join(known)}) but found {other!r}"))
+                continue
+            ours, theirs = _lqr_design(fam.problem), _lqr_design(inner.problem)
+            for key in sorted(set(ours) | set(theirs)):
+                if ours.get(key) != theirs.get(key):
+                    problems.append(Problem(path, f"expected {other}'s LQR design ({key} "
+                                                  f"{theirs.get(key)!r}) in {fam.name} but "
+                                                  f"found {ours.get(key)!r} (the same weights "
+                                                  f"give other gains)"))
+            for v in inner.problem.variables:
+                if v.name not in mine:
+                    problems.append(Problem(path, f"expected {other}'s design variable "
+                                                  f"{v.name} among {fam.name}'s but it is not "
+                                                  f"(the box cannot hold {other}'s designs)"))
+                elif not _box_holds(mine[v.name], v):
+                    w = mine[v.name]
+                    have = (list(w.choices) if w.choices else f"[{w.lower:g}, {w.upper:g}]")
+                    need = (list(v.choices) if v.choices else f"[{v.lower:g}, {v.upper:g}]")
+                    problems.append(Problem(path, f"expected {fam.name}'s box of {v.name} to "
+                                                  f"hold {other}'s {need} but found {have}"))
+        out.append(replace(fam, contains=tuple(
+            n for n in names if n in by_name and n != fam.name)))
+    return out
+
+
 def _reference(study: dict, families, problems: list) -> tuple:
     """The hypervolume's reference point (peak, settling time).
 
@@ -347,6 +413,7 @@ def study_spec(scenario: Scenario) -> StudySpec:
         earlier |= {p.path for p in found}
         if problem is not None and accurate is not None:
             families.append(Family(name, fam, problem, monotone, accurate))
+    families = _with_contains(families, list(study["families"]), problems)
     reference = _reference(study, families, problems)
     if problems:
         raise ScenarioError(scenario.source, list(dict.fromkeys(problems)))
