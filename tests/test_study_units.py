@@ -599,3 +599,74 @@ def test_a_design_whose_lqr_fails_is_a_failed_record_not_a_crash(monkeypatch, tm
     log = EvaluationLog.open(tmp_path / "c.jsonl", False)
     [logged] = Evaluator(problem, None, log).records([x])
     assert logged["status"] == "failed" and log.records[-1]["key"] == task["key"]
+
+
+# -- designs of earlier runs (another seed, a narrower box) ---------------------------------------
+
+def _logged(evaluator, family, u, peak, settle, feasible=True):
+    """The record an earlier run of ``family`` would have logged at search point ``u``."""
+    x = np.full(len(family.problem.variables), u)
+    task = evaluator.task(x)
+    rec_ = rec(task["key"], peak, settle, feasible, **family.problem.design(x))
+    rec_["x"] = [float(v) for v in x]
+    return rec_
+
+
+def test_a_familys_designs_from_earlier_runs_are_found_in_the_log(spec, tmp_path):
+    from orchestrator.design.evaluation_log import EvaluationLog
+    from orchestrator.design.optimizer import Evaluator
+    from orchestrator.study.earlier import logged_designs
+
+    fams = {f.name: f for f in spec.families}
+    hyp, convex = fams["hyperbolic"], fams["hyperbolic_convex"]
+    log = EvaluationLog.open(tmp_path / "evaluations.jsonl", False)
+    ev_hyp = Evaluator(hyp.problem, None, log)
+    ev_convex = Evaluator(convex.problem, None, log)
+    mine = _logged(ev_convex, convex, 0.5, 0.03, 4.0)            # this run's
+    earlier = _logged(ev_convex, convex, 0.4, 0.02, 5.0)         # an earlier run's
+    infeasible = _logged(ev_convex, convex, 0.3, 0.01, 3.0, feasible=False)
+    other = _logged(ev_hyp, hyp, 0.6, 0.01, 3.0)                 # same variables, not convex
+    log.records.extend([mine, earlier, infeasible, other])
+    found = logged_designs(convex, ev_convex, [mine])
+    assert [r["key"] for r in found] == [earlier["key"]]
+    np.testing.assert_allclose(found[0]["x"], earlier["x"], atol=1e-12)
+    assert [r["key"] for r in logged_designs(hyp, ev_hyp, [])] == [other["key"]]
+
+    # after the box of c1 is widened the earlier design is still the family's, at a new x
+    raw = json.loads(SHIPPED.read_text())
+    for v in raw["study"]["families"]["hyperbolic_convex"]["variables"]:
+        if v["name"] == "drive.c1":
+            v["upper"] *= 10
+    wide = next(f for f in study_spec(parse_scenario(raw, SHIPPED)).families
+                if f.name == "hyperbolic_convex")
+    ev_wide = Evaluator(wide.problem, None, log)
+    [moved] = logged_designs(wide, ev_wide, [mine])
+    assert moved["key"] == earlier["key"] and moved["x"][0] < earlier["x"][0]
+    assert wide.problem.design(moved["x"])["drive.c1"] == pytest.approx(
+        earlier["design"]["drive.c1"], rel=1e-12)
+    # a box narrowed past a design leaves that design out
+    for v in raw["study"]["families"]["hyperbolic_convex"]["variables"]:
+        if v["name"] == "drive.c1":
+            v["upper"] = earlier["design"]["drive.c1"] * 0.99
+    narrow = next(f for f in study_spec(parse_scenario(raw, SHIPPED)).families
+                  if f.name == "hyperbolic_convex")
+    assert logged_designs(narrow, Evaluator(narrow.problem, None, log), [mine]) == []
+
+
+def test_what_earlier_designs_add_to_this_runs_front_is_reported():
+    from orchestrator.study.earlier import run_alone
+    from orchestrator.study.report import _earlier
+
+    mine = [rec("a", 0.05, 3.0), rec("b", 0.03, 4.0)]
+    earlier = [rec("c", 0.04, 3.0), rec("d", 0.08, 2.5)]
+    rows = run_alone(mine, earlier, (2.5, 3.0, 4.0))
+    assert rows == [{"settling": 2.5, "alone": None, "with_earlier": 0.08},
+                    {"settling": 3.0, "alone": 0.05, "with_earlier": 0.04},
+                    {"settling": 4.0, "alone": 0.03, "with_earlier": 0.03}]
+    text = "\n".join(_earlier({"fam": {"earlier": {"designs": 2, "front_points": 2,
+                                                   "at_equal_settling": rows}},
+                               "other": {"earlier": {"designs": 0, "front_points": 0,
+                                                     "at_equal_settling": []}}}))
+    assert "| fam | 2 | 2 | 2.5 s: none -> 0.08 m; 3 s: 0.05 -> 0.04 m (-20 %) |" in text
+    assert "| other |" not in text
+    assert _earlier({"fam": {"earlier": {"designs": 0}}}) == []

@@ -23,6 +23,7 @@ from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
 from .answer import answer, equal_settling, family_kind, nesting
+from .earlier import logged_designs, run_alone
 from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
 from .report import REPORT_TITLE, report_markdown, summary_json
@@ -286,13 +287,14 @@ def _robustness_subjects(spec, knees: dict, answers: list, fronts: dict, out: Pa
 def _run(args, spec, out: Path, client, log, stop, clock) -> int:
     progress = not args.no_progress
     seeds = _seed_records(spec, client, log, stop)
-    runs, fronts, pairs = {}, {}, {}
+    runs, fronts, pairs, earlier = {}, {}, {}, {}
     for fam in spec.families:
         ev = Evaluator(fam.problem, client, log, should_stop=stop, log_only=args.replay_only)
-        runs[fam.name] = run_family(fam, ev, spec.search, spec.reference, progress,
-                                    on_generation=clock.save)
+        runs[fam.name] = run = run_family(fam, ev, spec.search, spec.reference, progress,
+                                          on_generation=clock.save)
+        earlier[fam.name] = logged_designs(fam, ev, run.records)
         fronts[fam.name], pairs[fam.name] = _resimulated_front(
-            fam, runs[fam.name].records, client, log, stop, progress)
+            fam, run.records + earlier[fam.name], client, log, stop, progress)
     knees = {}
     for fam in spec.families:
         k = knee(fronts[fam.name])
@@ -323,6 +325,13 @@ def _run(args, spec, out: Path, client, log, stop, clock) -> int:
     result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds)
     result["equal_settling"] = table
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
+    for fam in spec.families:
+        keys = {r["key"] for r in earlier[fam.name]}
+        result["families"][fam.name]["earlier"] = {
+            "designs": len(keys),
+            "front_points": sum(s["key"] in keys for s, _ in pairs[fam.name]),
+            "at_equal_settling": run_alone(runs[fam.name].records, earlier[fam.name],
+                                           spec.comparison) if keys else []}
     result["answer"] = answers
     result["wall_time"] = clock.elapsed
     result["runs"] = clock.runs(complete=True)

@@ -114,6 +114,35 @@ def _convergence(fams) -> list[str]:
                 "**no** (the log ends there: --replay-only)" if e.get("log_ended") else
                 "**no** (generation cap)")
         lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} |")
+    return lines + [""] + _earlier(fams)
+
+
+def _earlier(fams) -> list[str]:
+    """The fronts' designs from earlier runs, and what they add to this run's front."""
+    used = {f: e["earlier"] for f, e in fams.items() if (e.get("earlier") or {}).get("designs")}
+    if not used:
+        return []
+    lines = ["### Designs of earlier runs", "",
+             "Each front is drawn from this run's designs and from the family's designs that "
+             "earlier runs of the study logged (another seed, a box since widened), checked to "
+             "be this family's designs in its current box. Where they move the front, one "
+             "search alone had not found the family's front: the gap is the search's "
+             "run-to-run spread. Search values (before the re-simulation).", "",
+             "| family | earlier designs | front points from them | this run alone -> with "
+             "them, where they differ |", "|---|---|---|---|"]
+    for fam, e in used.items():
+        diffs = []
+        for row in e["at_equal_settling"]:
+            a, b = row["alone"], row["with_earlier"]
+            if a == b:
+                continue
+            if a is None:
+                diffs.append(f"{row['settling']:g} s: none -> {_f(b)} m")
+            else:
+                diffs.append(f"{row['settling']:g} s: {_f(a)} -> {_f(b)} m "
+                             f"({100 * (b / a - 1):+.0f} %)")
+        lines.append(f"| {fam} | {e['designs']} | {e['front_points']} | "
+                     f"{'; '.join(diffs) if diffs else 'nowhere'} |")
     return lines + [""]
 
 

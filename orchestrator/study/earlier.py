@@ -1,0 +1,88 @@
+"""A family's designs that earlier runs logged: another seed, a narrower box.
+
+The log is a cache keyed by everything an evaluation depends on, so a design of this family
+that an earlier run of the study searched (with another ``--seed``, or before its box was
+widened) is in the log with this family's key. Its front is drawn from those designs as well
+as from this run's: a front is the best the study has found in the family's box, and a second
+seed is how a user tests whether a converged front is the family's front or one search's.
+
+A logged record counts for the family when its design has exactly the family's variables,
+lies in the family's current box, and gives this family's key (the same evaluation master,
+constraints and LQR design: ``hyperbolic`` and ``hyperbolic_convex`` share their variables but
+not their constraints, ``regulator`` and ``regulator_drive`` not their gains).
+"""
+
+from __future__ import annotations
+
+from ..design.evaluation import make_task
+from ..errors import RegulatorDesignError
+from .answer import best_at
+from .fronts import front
+from .search import objectives_of
+
+__all__ = ["logged_designs", "run_alone"]
+
+
+def _in_box(variable, value) -> bool:
+    if variable.choices:
+        return value in variable.choices
+    return variable.lower <= value <= variable.upper
+
+
+def logged_designs(family, evaluator, records) -> list[dict]:
+    """The feasible search records of ``family`` in the log that ``records`` do not hold.
+
+    Parameters
+    ----------
+    family : Family
+        The family (its search problem).
+    evaluator : Evaluator
+        Its search evaluator (the log and the FMUs' sha256 the keys are made of).
+    records : list of dict
+        This run's records of the family.
+
+    Returns
+    -------
+    list of dict
+        Copies of the logged records, each with ``x`` in the family's current search
+        coordinates (the box may have changed since it was logged).
+    """
+    problem = family.problem
+    names = set(problem.names)
+    have = {r["key"] for r in records}
+    out = []
+    for rec in evaluator.log.records:
+        design = rec.get("design")
+        if not rec.get("feasible") or rec["key"] in have or not design or set(design) != names:
+            continue
+        if not all(_in_box(v, design[v.name]) for v in problem.variables):
+            continue
+        try:
+            key = make_task(problem, problem.parameters(design), evaluator.hashes)["key"]
+        except RegulatorDesignError:
+            continue
+        if key != rec["key"]:
+            continue  # another family's design with the same variables
+        have.add(rec["key"])
+        out.append({**rec, "x": [float(v.to_search(design[v.name])) for v in problem.variables]})
+    return out
+
+
+def run_alone(records, earlier, limits) -> list[dict]:
+    """At each settling time, the smallest peak of this run alone and with the earlier designs.
+
+    Search values (not re-simulated: the accurate master moves them by about 0.1 %).
+
+    Returns
+    -------
+    list of dict
+        ``settling``, ``alone`` and ``with_earlier`` [m] (None where nothing settles by then).
+    """
+    mine, both = front(records), front(list(records) + list(earlier))
+    out = []
+    for lim in limits:
+        a, b = best_at(mine, lim), best_at(both, lim)
+        out.append({"settling": float(lim),
+                    "alone": None if a is None else objectives_of(a)[0],
+                    "with_earlier": None if b is None else objectives_of(b)[0]})
+    return out
