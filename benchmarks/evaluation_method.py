@@ -32,15 +32,13 @@ METHODS = ("LSODA", "BDF", "Radau")
 """Methods compared; the first one that the study file names is the baseline."""
 
 
-def _problem(scenario: Path, family: str, method: str | None):
+def _problem(scenario: Path, family: str, method: str):
     """``family``'s design problem, its search evaluation integrated with ``method``."""
     from orchestrator.scenario import load_scenario
     from orchestrator.study.section import study_spec
 
     raw = json.loads(scenario.read_text())
-    if method is not None:
-        me = raw["study"]["evaluation"]["coupling"].setdefault("model_exchange", {})
-        me["method"] = method
+    raw["study"]["evaluation"]["coupling"].setdefault("model_exchange", {})["method"] = method
     path = Path(tempfile.mkdtemp(prefix="slewgear-method-")) / scenario.name
     path.write_text(json.dumps(raw))  # the shipped studies name their FMUs, no relative paths
     return next(f.problem for f in study_spec(load_scenario(path)).families if f.name == family)
@@ -66,20 +64,14 @@ def _designs(log: Path, names: set[str], step: float, slowest: int, sample: int,
     return recs[:slowest], [rest[i] for i in picked]
 
 
-def _run(problem, design: dict) -> tuple[float, dict]:
-    """Wall time [s] and record of one evaluation of ``design`` (after a warm run)."""
+def _run(problem, hashes: dict, design: dict) -> tuple[float, dict]:
+    """Wall time [s] and record of one evaluation of ``design`` through ``evaluate``."""
     from orchestrator.design.evaluation import evaluate, make_task
-    from orchestrator.design.optimizer import fmu_hashes
 
-    task = make_task(problem, problem.parameters(design), fmu_hashes(problem.evaluation))
+    task = make_task(problem, problem.parameters(design), hashes)
     t0 = time.perf_counter()
     rec = evaluate(task)
     return time.perf_counter() - t0, rec
-
-
-def _objectives(rec) -> tuple[float, float]:
-    terms = rec.get("terms") or {}
-    return (float(terms.get("tip_peak", np.nan)), float(terms.get("tip_settling_time", np.nan)))
 
 
 def main(argv=None) -> int:
@@ -96,7 +88,11 @@ def main(argv=None) -> int:
     me = raw["study"]["evaluation"]["coupling"].get("model_exchange", {})
     base = me.get("method", "LSODA")
     methods = [base] + [m for m in METHODS if m != base]
+    from orchestrator.design.optimizer import fmu_hashes
+    from orchestrator.study.search import objectives_of
+
     problems = {m: _problem(args.scenario, args.family, m) for m in methods}
+    hashes = {m: fmu_hashes(p.evaluation) for m, p in problems.items()}  # once, not per run
     names = set(problems[base].names)
     slow, sampled = _designs(args.out / "evaluations.jsonl", names,
                              raw["study"]["evaluation"].get("step"), args.slowest, args.sample,
@@ -113,10 +109,10 @@ def main(argv=None) -> int:
             design = r["design"]
             ref = None
             for m in methods:
-                _run(problems[m], design)  # warm: instances and scenario cached
-                wall, rec = _run(problems[m], design)
+                _run(problems[m], hashes[m], design)  # warm: instances and scenario cached
+                wall, rec = _run(problems[m], hashes[m], design)
                 walls[m][group].append(wall)
-                obj = _objectives(rec)
+                obj = objectives_of(rec)
                 if ref is None:
                     ref = obj
                 else:
