@@ -360,3 +360,57 @@ def test_resume_with_a_larger_budget_goes_on_and_counts_every_run(tmp_path):
         "hypervolume"]
     assert "**no** (the log ends there: --replay-only)" in (out / "report.md").read_text()
 
+
+
+def _regulator_fronts(path, q) -> Path:
+    """A fronts.csv with one regulator design (the layout ``orchestrate study`` writes)."""
+    from orchestrator.study.fronts import COLUMNS
+
+    head = ["family"] + [f"{n} [{u}]" for n, u in COLUMNS] + [f"lqr.Q[{i}]" for i in
+                                                                range(1, 9)]
+    row = ["regulator", "0.05", "3.0"] + ["0.1"] * (len(COLUMNS) - 2) + [repr(v) for v in q]
+    path.write_text(",".join(head) + "\n" + ",".join(row) + "\n")
+    return path
+
+
+def test_a_bad_warm_start_is_refused_before_anything_runs(tmp_path, capsys):
+    scenario = str(tiny(tmp_path, families=("regulator",)))
+    out = tmp_path / "o"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("family,tip_peak [m],tip_settling_time [s]\nregulator,x,3\n")
+    for source, message in ((tmp_path / "missing.csv", "missing.csv: cannot read it"),
+                            (bad, "bad.csv:2: tip_peak [m]: expected a finite number")):
+        assert study_main([scenario, "--out", str(out), "--workers", "0", "--warm-start",
+                           str(source)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0] and err[0].startswith(
+            "orchestrate study: --warm-start: ")
+        assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_warm_started_study_asks_for_the_files_designs_and_replays_them(tmp_path, capsys):
+    """--warm-start: the file's regulator design is in the first generation, the start is
+    kept beside the log, the report says so, and --resume without the file replays it."""
+    scenario = str(tiny(tmp_path, families=("regulator",)))
+    q = [80.0, 2e-3, 3e-3, 1e-3, 100.0, 1e-3, 5e-3, 1e-3]
+    source = _regulator_fronts(tmp_path / "fronts.csv", q)
+    out = tmp_path / "out"
+    args = [scenario, "--out", str(out), "--workers", "0", "--no-progress"]
+    assert study_main(args + ["--warm-start", str(source)]) == 0
+    logged = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
+    wanted = {f"lqr.Q[{i + 1}]": v for i, v in enumerate(q)}
+    assert any(r.get("design") == pytest.approx(wanted, rel=1e-12) for r in logged
+               if set(r.get("design", {})) == set(wanted))
+    assert (out / "warm_start" / "regulator_seed3.json").exists()
+    summary = json.loads((out / "study.json").read_text())["families"]["regulator"]
+    assert summary["warm_start"] == {"sources": [str(source)], "rows": 1, "outside_box": 0,
+                                     "designs": 1}
+    assert "First generation from earlier fronts" in (out / "report.md").read_text()
+    assert study_main(args + ["--resume", "--replay-only"]) == 0  # the stored start
+    again = json.loads((out / "study.json").read_text())["families"]["regulator"]
+    assert again["hypervolume"] == summary["hypervolume"] and not again["log_ended"]
+    other = _regulator_fronts(tmp_path / "other.csv", q)
+    capsys.readouterr()
+    assert study_main(args + ["--resume", "--warm-start", str(other)]) == 2
+    assert "another --seed" in capsys.readouterr().err

@@ -670,3 +670,127 @@ def test_what_earlier_designs_add_to_this_runs_front_is_reported():
     assert "| fam | 2 | 2 | 2.5 s: none -> 0.08 m; 3 s: 0.05 -> 0.04 m (-20 %) |" in text
     assert "| other |" not in text
     assert _earlier({"fam": {"earlier": {"designs": 0}}}) == []
+
+
+# -- warm start ----------------------------------------------------------------------------------
+
+def _fronts_file(path, rows, design_names):
+    """A fronts.csv of the study's layout: family, the terms, a constraint, the design."""
+    from orchestrator.study.fronts import COLUMNS
+
+    head = (["family"] + [f"{n} [{u}]" for n, u in COLUMNS] + ["constraint stable"]
+            + list(design_names))
+    lines = [",".join(head)]
+    for family, peak, settle, design in rows:
+        terms = [repr(peak), repr(settle)] + ["0.1"] * (len(COLUMNS) - 2)
+        lines.append(",".join([family] + terms + ["0.5"]
+                              + [repr(design[d]) if d in design else "" for d in design_names]))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_design_maps_to_the_unit_cube_and_back_through_the_monotone_knots(spec):
+    from orchestrator.study.warm import to_unit_cube
+
+    free = next(f for f in spec.families if f.name == "freeform_convex")
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        x = rng.random(len(free.problem.variables))
+        design = free.problem.design(to_problem_coordinates(free, x))
+        back = to_unit_cube(free, design)
+        again = free.problem.design(to_problem_coordinates(free, back))
+        assert again == pytest.approx(design, rel=1e-9)
+        np.testing.assert_allclose(back, x, atol=1e-9)
+
+
+def test_a_warm_start_takes_the_familys_best_designs_inside_its_box(spec, tmp_path):
+    from orchestrator.study.warm import first_generation, read_fronts, to_unit_cube
+
+    hyp = next(f for f in spec.families if f.name == "hyperbolic_convex")
+    names = [v.name for v in hyp.problem.variables]
+    rng = np.random.default_rng(2)
+
+    def design():
+        return hyp.problem.design(rng.random(len(names)))
+
+    good = [design() for _ in range(6)]
+    outside = dict(design(), **{"drive.c1": 1e3})      # beyond the box of c1
+    dominated = design()
+    rows = [("hyperbolic_convex", 0.05 - 0.005 * i, 2.0 + i, d) for i, d in enumerate(good)]
+    rows += [("hyperbolic_convex", 0.001, 2.0, outside),   # would dominate every one
+             ("hyperbolic_convex", 0.06, 3.5, dominated),
+             ("hyperbolic", 0.001, 1.0, design()),          # another family's
+             ("hyperbolic_convex", 0.001, 1.0, dict(design(), **{"setpoint.T": 2.0}))]
+    path = _fronts_file(tmp_path / "fronts.csv", rows, names + ["setpoint.T"])
+    read = read_fronts(path)
+    start = first_generation(hyp, read, population=8, seed=5, sources=[path])
+    assert (start["rows"], start["outside_box"], start["designs"]) == (9, 2, 6)
+    X = np.array(start["X"])
+    assert X.shape == (8, len(names))
+    for i, d in enumerate(good):  # by settling time, each as the search would ask for it
+        np.testing.assert_allclose(X[i], to_unit_cube(hyp, d), atol=1e-12)
+        assert hyp.problem.design(to_problem_coordinates(hyp, X[i])) == pytest.approx(d)
+    # the random fill is the seed's; fewer slots than designs keeps the ends of the front
+    assert start == first_generation(hyp, read, population=8, seed=5, sources=[path])
+    few = np.array(first_generation(hyp, read, population=3, seed=5, sources=[path])["X"])
+    np.testing.assert_allclose(few[[0, 2]], [X[0], X[5]], atol=1e-12)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("family,x\nfoo,1\n", "expected the columns family, tip_peak [m], tip_settling_time [s]"),
+    ("family,tip_peak [m],tip_settling_time [s],drive.c1\nfoo,0.1,3,abc\n",
+     ":2: drive.c1: expected a finite number but found 'abc'"),
+    ("family,tip_peak [m],tip_settling_time [s],drive.c1\nfoo,0.1,3\n",
+     ":2: expected 4 values but found 3"),
+    ("family,tip_peak [m],tip_settling_time [s]\nfoo,nan,3\n",
+     ":2: tip_peak [m]: expected a finite number but found 'nan'"),
+])
+def test_a_bad_warm_start_file_is_refused_at_its_line(tmp_path, text, message):
+    from orchestrator.study.warm import WarmStartError, read_fronts
+
+    path = tmp_path / "fronts.csv"
+    path.write_text(text)
+    with pytest.raises(WarmStartError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        read_fronts(path)
+
+
+def test_a_warm_started_search_asks_first_for_the_files_designs():
+    family = _Family(problem=_Problem())
+    search = {"population": 8, "generations": 5, "seed": 1,
+              "convergence": {"tolerance": 0.005, "window": 3}}
+    X = np.random.default_rng(0).random((8, 2))
+    X[:3] = [[0.99, 0.0], [0.5, 0.0], [0.01, 0.0]]     # three front designs of the fake
+    start = {"X": X.tolist(), "sources": ["f.csv"], "rows": 4, "outside_box": 1,
+             "designs": 3}
+    run = run_family(family, _FakeEvaluator(), search, (0.1, 8.0), progress=False,
+                     warm_start=start)
+    asked = {r["key"] for r in run.records[:8]}
+    assert {f"{a:.17g},{b:.17g}" for a, b in X} == asked
+    assert run.warm_start == {"sources": ["f.csv"], "rows": 4, "outside_box": 1,
+                              "designs": 3}
+    cold = run_family(family, _FakeEvaluator(), search, (0.1, 8.0), progress=False)
+    assert cold.warm_start is None
+    # the warm front holds the three designs from the start, so it is never worse
+    assert run.history[0]["hypervolume"] >= cold.history[0]["hypervolume"]
+
+
+def test_a_stored_warm_start_is_replayed_and_a_different_one_refused(spec, tmp_path):
+    from orchestrator.study.warm import WarmStartError, load_or_make, read_fronts, save
+
+    hyp = next(f for f in spec.families if f.name == "hyperbolic_convex")
+    names = [v.name for v in hyp.problem.variables]
+    d = hyp.problem.design(np.full(len(names), 0.3))
+    path = _fronts_file(tmp_path / "fronts.csv", [("hyperbolic_convex", 0.03, 4.0, d)], names)
+    rows = read_fronts(path)
+    out = tmp_path / "out"
+    assert load_or_make(out, hyp, 1, 8, [], [], resume=True) is None  # nothing: random
+    start = load_or_make(out, hyp, 1, 8, rows, [str(path)], resume=False)
+    assert start["new"] and start["designs"] == 1
+    save(out, hyp, 1, start)
+    again = load_or_make(out, hyp, 1, 8, [], [], resume=True)  # --resume without the file
+    assert not again["new"] and again["X"] == start["X"]
+    assert load_or_make(out, hyp, 2, 8, [], [], resume=True) is None  # another seed
+    with pytest.raises(WarmStartError, match="was started from .*another --seed"):
+        load_or_make(out, hyp, 1, 8, rows, [str(tmp_path / "other.csv")], resume=True)
+    with pytest.raises(WarmStartError, match="population of 16"):
+        load_or_make(out, hyp, 1, 16, [], [], resume=True)

@@ -30,6 +30,8 @@ from .report import REPORT_TITLE, report_markdown, summary_json
 from .robustness import plot_robustness, run_robustness, summary
 from .search import run_family
 from .section import accurate_evaluation, family_raw, study_objective, study_spec
+from .warm import WarmStartError, load_or_make, read_fronts
+from .warm import save as save_warm_start
 
 __all__ = ["study_main"]
 
@@ -91,6 +93,11 @@ def _parser() -> argparse.ArgumentParser:
                         "a family earlier)")
     p.add_argument("--seed", type=int, metavar="N", help="override search.seed")
     p.add_argument("--families", metavar="A,B", help="run only these families (each once)")
+    p.add_argument("--warm-start", action="append", metavar="CSV", default=[],
+                   help="start each family's first generation from its designs in a study's "
+                        "fronts.csv (the non-dominated ones inside its current box, at most a "
+                        "population; the rest random). Repeat to pool several files. Kept in "
+                        "DIR/warm_start/ so that --resume with the same --seed replays it")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
     p.add_argument("--workers", type=int, metavar="N",
                    help="local cluster size (default one per core); 0 in this process")
@@ -284,14 +291,28 @@ def _robustness_subjects(spec, knees: dict, answers: list, fronts: dict, out: Pa
     return subjects, names
 
 
-def _run(args, spec, out: Path, client, log, stop, clock) -> int:
+def _warm_starts(args, spec, out: Path) -> dict:
+    """Family -> its first generation (stored, or from ``--warm-start``); refused if bad."""
+    sources = [str(Path(p)) for p in args.warm_start]
+    try:
+        rows = [r for p in sources for r in read_fronts(p)]
+        starts = {f.name: load_or_make(out, f, int(spec.search["seed"]),
+                                       int(spec.search["population"]), rows, sources,
+                                       args.resume) for f in spec.families}
+    except WarmStartError as exc:
+        raise _Refused(f"{_PROG}: --warm-start: {exc}") from None
+    return {name: s for name, s in starts.items() if s is not None}
+
+
+def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     progress = not args.no_progress
     seeds = _seed_records(spec, client, log, stop)
     runs, fronts, pairs, earlier = {}, {}, {}, {}
     for fam in spec.families:
         ev = Evaluator(fam.problem, client, log, should_stop=stop, log_only=args.replay_only)
         runs[fam.name] = run = run_family(fam, ev, spec.search, spec.reference, progress,
-                                          on_generation=clock.save)
+                                          on_generation=clock.save,
+                                          warm_start=starts.get(fam.name))
         earlier[fam.name] = logged_designs(fam, ev, run.records)
         fronts[fam.name], pairs[fam.name] = _resimulated_front(
             fam, run.records + earlier[fam.name], client, log, stop, progress)
@@ -376,6 +397,7 @@ def study_main(argv=None) -> int:
         spec = _spec(args)
         out = Path(args.out or spec.scenario.output_dir or "out/study")
         previous = _check_resume(out, spec, args.resume)
+        starts = _warm_starts(args, spec, out)
         stop.install()
         client = _connect(args)
         if stop():
@@ -385,9 +407,12 @@ def study_main(argv=None) -> int:
             log = EvaluationLog.open(out / "evaluations.jsonl", args.resume)
         except LogError as exc:
             raise _Refused(f"{_PROG}: {exc}") from None
+        for fam in spec.families:
+            if starts.get(fam.name, {}).get("new"):
+                save_warm_start(out, fam, int(spec.search["seed"]), starts[fam.name])
         clock = _Clock(out, spec, previous)
         clock.save()
-        return _run(args, spec, out, client, log, stop, clock)
+        return _run(args, spec, out, client, log, stop, clock, starts)
     except _Refused as exc:
         print(exc, file=sys.stderr)
         return EXIT_USAGE

@@ -52,7 +52,7 @@ def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds) -> 
         k = knees.get(fam.name)
         entry = {"kind": kinds[fam.name], "evaluations": len(recs),
                  "generations": run.generations, "converged": run.converged,
-                 "log_ended": run.log_ended,
+                 "log_ended": run.log_ended, "warm_start": run.warm_start,
                  "hypervolume": run.history,
                  "feasible": sum(bool(r.get("feasible")) for r in recs.values()),
                  "statuses": {st: sum(r.get("status") == st for r in recs.values())
@@ -114,7 +114,23 @@ def _convergence(fams) -> list[str]:
                 "**no** (the log ends there: --replay-only)" if e.get("log_ended") else
                 "**no** (generation cap)")
         lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} |")
-    return lines + [""] + _earlier(fams)
+    return lines + [""] + _warm(fams) + _earlier(fams)
+
+
+def _warm(fams) -> list[str]:
+    """Where a warm start put earlier fronts' designs into the first generation."""
+    used = {f: e["warm_start"] for f, e in fams.items() if e.get("warm_start")}
+    if not used:
+        return []
+    lines = ["First generation from earlier fronts (`--warm-start`): the family's "
+             "non-dominated designs of the files inside its current box, the rest random.", "",
+             "| family | designs in the first generation | family rows | outside the box | "
+             "files |", "|---|---|---|---|---|"]
+    for fam, w in used.items():
+        files = ", ".join(f"`{s}`" for s in w["sources"])
+        lines.append(f"| {fam} | {w['designs']} | {w['rows']} | {w['outside_box']} | "
+                     f"{files} |")
+    return lines + [""]
 
 
 def _earlier(fams) -> list[str]:

@@ -62,6 +62,9 @@ class FamilyRun:
         the end of the log).
     log_ended : bool
         A log-only search (``--replay-only``) stopped where the log ends.
+    warm_start : dict or None
+        Where the first generation came from (:mod:`orchestrator.study.warm`): ``sources``,
+        ``rows``, ``outside_box``, ``designs``; None for a random one.
     """
 
     family: object
@@ -70,6 +73,7 @@ class FamilyRun:
     history: list = field(default_factory=list)
     converged: int | None = None
     log_ended: bool = False
+    warm_start: dict | None = None
 
 
 def to_problem_coordinates(family, x) -> np.ndarray:
@@ -157,7 +161,7 @@ def converged_at(history, tolerance: float, window: int) -> bool:
 
 
 def run_family(family, evaluator, search: dict, reference, progress: bool = True,
-               on_generation=None) -> FamilyRun:
+               on_generation=None, warm_start=None) -> FamilyRun:
     """Run NSGA-II on ``family`` with ``evaluator`` (one batch per generation).
 
     Parameters
@@ -174,6 +178,9 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         A tqdm bar per generation.
     on_generation : callable, optional
         Called with the :class:`FamilyRun` after every generation.
+    warm_start : dict, optional
+        The first generation (``X``, population x variables in the unit cube) and where it
+        came from (:func:`orchestrator.study.warm.load_or_make`); random without it.
 
     Returns
     -------
@@ -192,12 +199,16 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
     n = len(problem.variables)
     space = Problem(n_var=n, n_obj=2, n_ieq_constr=len(names), xl=np.zeros(n),
                     xu=np.ones(n))
-    algorithm = NSGA2(pop_size=int(search["population"]), eliminate_duplicates=True)
+    extra = {} if warm_start is None else {"sampling": np.asarray(warm_start["X"], dtype=float)}
+    algorithm = NSGA2(pop_size=int(search["population"]), eliminate_duplicates=True, **extra)
     generations = int(search["generations"])
     rule = search["convergence"]
     algorithm.setup(space, termination=("n_gen", generations), seed=int(search["seed"]),
                     verbose=False)
     run = FamilyRun(family)
+    if warm_start is not None:
+        run.warm_start = {k: warm_start[k] for k in ("sources", "rows", "outside_box",
+                                                      "designs")}
     while algorithm.has_next() and run.converged is None:
         pop = algorithm.ask()
         X = pop.get("X")

@@ -1,0 +1,240 @@
+"""A family's first generation started from the fronts of earlier studies (``--warm-start``).
+
+NSGA-II's first generation is random: a second seed searches the family again from nothing,
+and a family whose box was widened starts again too, although the designs that the narrower
+box found are inside the wider one. ``--warm-start fronts.csv`` puts a study's reported
+designs into the first generation instead: the family's rows of the file (its name in the
+``family`` column, a value for each of its variables, inside its current box), their
+non-dominated ones by the file's peak and settling columns, at most a population of them
+spread evenly over the settling time; the rest of the generation is random. The search then
+goes on from the best that was found before, and its front is at least as good as the file's
+wherever the evaluations agree (the file's values are re-simulated, and may be those of
+another evaluation master).
+
+A warm start is a part of a search: the first generation it made is kept in
+``warm_start/<family>_seed<N>.json`` beside the log, and a resumed run of that family and seed
+starts from it again (so that it asks for the same designs and finds them in the log).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..files import atomic_write_text
+from .fronts import COLUMNS
+
+__all__ = ["WarmStartError", "read_fronts", "first_generation", "to_unit_cube",
+           "stored_start", "load_or_make", "save", "PEAK_COLUMN", "SETTLING_COLUMN"]
+
+PEAK_COLUMN = "tip_peak [m]"
+SETTLING_COLUMN = "tip_settling_time [s]"
+"""The columns of ``fronts.csv`` that rank a warm start's designs."""
+
+
+class WarmStartError(ValueError):
+    """A warm-start file that cannot be read (its path and line in the message)."""
+
+
+def read_fronts(path) -> list[dict]:
+    """The rows of a study's ``fronts.csv``: ``family``, ``peak``, ``settling``, ``values``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``fronts.csv`` that ``orchestrate study`` wrote (untrusted: every value is checked).
+
+    Returns
+    -------
+    list of dict
+        One per row; ``values`` maps every non-empty column after the objectives and
+        constraints (the design variables) to its float, ``line`` is the row's line.
+
+    Raises
+    ------
+    WarmStartError
+        The file is unreadable, lacks the ``family`` or objective columns, or a value is not a
+        finite number.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise WarmStartError(f"{path}: cannot read it ({exc})") from None
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    need = ("family", PEAK_COLUMN, SETTLING_COLUMN)
+    if header is None or any(c not in header for c in need):
+        raise WarmStartError(f"{path}: expected the columns {', '.join(need)} of a study's "
+                             f"fronts.csv")
+    # the design variables: every column but the family, the terms and the constraints
+    terms = {f"{name} [{unit}]" for name, unit in COLUMNS}
+    design = [c for c in header if c != "family" and c not in terms
+              and not c.startswith("constraint ")]
+    out = []
+    for line, row in enumerate(reader, start=2):
+        if not row:
+            continue
+        if len(row) != len(header):
+            raise WarmStartError(f"{path}:{line}: expected {len(header)} values but found "
+                                 f"{len(row)}")
+        cells = dict(zip(header, row, strict=True))
+        values = {}
+        for name in (PEAK_COLUMN, SETTLING_COLUMN, *design):
+            if cells[name] == "" and name in design:
+                continue
+            try:
+                v = float(cells[name])
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                raise WarmStartError(f"{path}:{line}: {name}: expected a finite number but "
+                                     f"found {cells[name]!r}")
+            values[name] = v
+        out.append({"family": cells["family"], "peak": values.pop(PEAK_COLUMN),
+                    "settling": values.pop(SETTLING_COLUMN), "values": values, "line": line})
+    return out
+
+
+def to_unit_cube(family, design: dict) -> np.ndarray:
+    """A design of ``family`` -> NSGA-II's point in the unit cube.
+
+    The inverse of :func:`orchestrator.study.search.to_problem_coordinates`.
+    """
+    variables = family.problem.variables
+    u = np.array([v.to_search(design[v.name]) for v in variables], dtype=float)
+    x = u.copy()
+    for sequence in family.monotone:
+        previous = None
+        for i in sequence:
+            if previous is not None:
+                cap = min(max(variables[i].to_search(previous), 0.0), 1.0)
+                x[i] = u[i] / cap if cap > 0.0 else 0.0
+            previous = design[variables[i].name]
+    return np.clip(x, 0.0, 1.0)
+
+
+def _value(variable, v):
+    """A file's value as the variable's (a categorical one's choice), or None outside the box."""
+    if variable.choices:
+        return int(v) if v == int(v) and int(v) in variable.choices else None
+    return v if variable.lower <= v <= variable.upper else None
+
+
+def first_generation(family, rows, population: int, seed: int, sources) -> dict:
+    """The first generation of ``family`` from the rows of earlier fronts, filled at random.
+
+    Parameters
+    ----------
+    family : Family
+        The family.
+    rows : list of dict
+        From :func:`read_fronts` (every family's; only this family's are used).
+    population : int
+        The generation's size.
+    seed : int
+        The search's seed (the random fill).
+    sources : list of str
+        The files the rows came from (recorded).
+
+    Returns
+    -------
+    dict
+        ``sources``, ``rows`` (the family's rows), ``outside_box`` (rows refused: a value
+        outside the current box, a variable missing, or one the family lacks), ``designs`` (from the files, at
+        most ``population``), ``X`` (the generation, ``population`` x variables).
+    """
+    from pymoo.util.nds.non_dominated_sorting import find_non_dominated
+
+    variables = family.problem.variables
+    mine = [r for r in rows if r["family"] == family.name]
+    kept = []
+    for r in mine:
+        design = {}
+        for v in variables:
+            value = None if v.name not in r["values"] else _value(v, r["values"][v.name])
+            if value is None:
+                break
+            design[v.name] = value
+        else:
+            if set(r["values"]) - set(design):
+                continue  # a design with variables this family lacks is another family's
+            kept.append((r["peak"], r["settling"], design))
+    chosen = []
+    if kept:
+        F = np.array([k[:2] for k in kept], dtype=float)
+        best = sorted((kept[i] for i in find_non_dominated(F)), key=lambda k: (k[1], k[0]))
+        seen, unique = set(), []
+        for k in best:
+            key = tuple(sorted(k[2].items()))
+            if key not in seen:
+                seen.add(key)
+                unique.append(k)
+        pick = (np.unique(np.linspace(0, len(unique) - 1, population).round().astype(int))
+                if len(unique) > population else range(len(unique)))
+        chosen = [unique[i][2] for i in pick]
+    X = np.random.default_rng(seed).random((population, len(variables)))
+    for i, design in enumerate(chosen):
+        X[i] = to_unit_cube(family, design)
+    return {"sources": [str(s) for s in sources], "rows": len(mine),
+            "outside_box": len(mine) - len(kept), "designs": len(chosen), "X": X.tolist()}
+
+
+def stored_start(out: Path, family, seed: int) -> Path:
+    """Where the first generation of ``family`` searched with ``seed`` is kept."""
+    return Path(out) / "warm_start" / f"{family.name}_seed{int(seed)}.json"
+
+
+def load_or_make(out: Path, family, seed: int, population: int, rows, sources,
+                 resume: bool) -> dict | None:
+    """The warm start of ``family``: the stored one on ``--resume``, or one made from ``rows``.
+
+    Nothing is written: :func:`save` keeps a new one (``"new"`` is True) once the study's
+    directory is made, so that a refused start leaves nothing behind.
+
+    Returns
+    -------
+    dict or None
+        From :func:`first_generation`, or None when there is neither a stored start nor a
+        file (a random first generation).
+
+    Raises
+    ------
+    WarmStartError
+        The stored start is unreadable or does not fit the family and population (the
+        search could not replay it), or ``sources`` differ from those it was made from.
+    """
+    path = stored_start(out, family, seed)
+    n = len(family.problem.variables)
+    if resume and path.exists():
+        try:
+            start = json.loads(path.read_text(encoding="utf-8"))
+            X = np.asarray(start["X"], dtype=float)
+            ok = (X.shape == (population, n) and bool(np.all((X >= 0) & (X <= 1)))
+                  and isinstance(start.get("sources"), list))
+        except (OSError, ValueError, KeyError, TypeError):
+            ok = False
+        if not ok:
+            raise WarmStartError(f"{path}: not the warm start of {family.name} with a "
+                                 f"population of {population} and {n} variables; move it "
+                                 f"away or search with another --seed")
+        if sources and [str(s) for s in sources] != start["sources"]:
+            raise WarmStartError(f"{path}: {family.name} with seed {seed} was started from "
+                                 f"{', '.join(map(str, start['sources']))}; search with "
+                                 f"another --seed to start it from "
+                                 f"{', '.join(map(str, sources))}")
+        return {**start, "new": False}
+    if not sources:
+        return None
+    return {**first_generation(family, rows, population, seed, sources), "new": True}
+
+
+def save(out: Path, family, seed: int, start: dict) -> None:
+    """Keep a new warm start beside the log (see :func:`stored_start`)."""
+    path = stored_start(out, family, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps({k: v for k, v in start.items() if k != "new"}) + "\n")
