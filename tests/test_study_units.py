@@ -730,10 +730,10 @@ def test_a_warm_start_takes_the_familys_best_designs_inside_its_box(spec, tmp_pa
     for i, d in enumerate(good):  # by settling time, each as the search would ask for it
         np.testing.assert_allclose(X[i], to_unit_cube(hyp, d), atol=1e-12)
         assert hyp.problem.design(to_problem_coordinates(hyp, X[i])) == pytest.approx(d)
-    # the random fill is the seed's; fewer slots than designs keeps the ends of the front
+    # the random fill is the seed's; a population smaller than the files' front takes it whole
     assert start == first_generation(hyp, read, population=8, seed=5, sources=[path])
     few = np.array(first_generation(hyp, read, population=3, seed=5, sources=[path])["X"])
-    np.testing.assert_allclose(few[[0, 2]], [X[0], X[5]], atol=1e-12)
+    np.testing.assert_allclose(few, X[:6], atol=1e-12)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -772,6 +772,13 @@ def test_a_warm_started_search_asks_first_for_the_files_designs():
     assert cold.warm_start is None
     # the warm front holds the three designs from the start, so it is never worse
     assert run.history[0]["hypervolume"] >= cold.history[0]["hypervolume"]
+    # a start larger than the population is simulated whole; NSGA-II then keeps a population
+    big = np.random.default_rng(1).random((13, 2))
+    ev = _FakeEvaluator()
+    whole = run_family(family, ev, dict(search, generations=3), (0.1, 8.0), progress=False,
+                       warm_start=dict(start, X=big.tolist(), designs=13))
+    assert {r["key"] for r in whole.records[:13]} == {f"{a:.17g},{b:.17g}" for a, b in big}
+    assert len(whole.records) == 13 + 8 + 8 and ev.calls == 3
 
 
 def test_a_stored_warm_start_is_replayed_and_a_different_one_refused(spec, tmp_path):
@@ -792,5 +799,5 @@ def test_a_stored_warm_start_is_replayed_and_a_different_one_refused(spec, tmp_p
     assert load_or_make(out, hyp, 2, 8, [], [], resume=True) is None  # another seed
     with pytest.raises(WarmStartError, match="was started from .*another --seed"):
         load_or_make(out, hyp, 1, 8, rows, [str(tmp_path / "other.csv")], resume=True)
-    with pytest.raises(WarmStartError, match="population of 16"):
+    with pytest.raises(WarmStartError, match="population of at least 16"):
         load_or_make(out, hyp, 1, 16, [], [], resume=True)

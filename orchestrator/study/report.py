@@ -123,7 +123,8 @@ def _warm(fams) -> list[str]:
     if not used:
         return []
     lines = ["First generation from earlier fronts (`--warm-start`): the family's "
-             "non-dominated designs of the files inside its current box, the rest random.", "",
+             "non-dominated designs of the files inside its current box (each simulated again), "
+             "filled at random up to a population.", "",
              "| family | designs in the first generation | family rows | outside the box | "
              "files |", "|---|---|---|---|---|"]
     for fam, w in used.items():

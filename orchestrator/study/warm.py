@@ -4,12 +4,14 @@ NSGA-II's first generation is random: a second seed searches the family again fr
 and a family whose box was widened starts again too, although the designs that the narrower
 box found are inside the wider one. ``--warm-start fronts.csv`` puts a study's reported
 designs into the first generation instead: the family's rows of the file (its name in the
-``family`` column, a value for each of its variables, inside its current box), their
-non-dominated ones by the file's peak and settling columns, at most a population of them
-spread evenly over the settling time; the rest of the generation is random. The search then
-goes on from the best that was found before, and its front is at least as good as the file's
-wherever the evaluations agree (the file's values are re-simulated, and may be those of
-another evaluation master).
+``family`` column, a value for each of its variables and none else, inside its current box),
+every one of them that no other row dominates by the file's peak and settling columns. A
+first generation of fewer than a population is filled at random; one of more is simulated
+whole, and NSGA-II's survival (rank, then crowding) keeps a population of it for the next. So
+every design of the files' fronts is simulated again, and the family's front is at least as
+good as theirs wherever the evaluations agree (the files' values are re-simulated, and may be
+those of another evaluation master). Choosing a subset before they are simulated would not
+do: a design best at one settling time may fall between the chosen ones.
 
 A warm start is a part of a search: the first generation it made is kept in
 ``warm_start/<family>_seed<N>.json`` beside the log, and a resumed run of that family and seed
@@ -145,8 +147,9 @@ def first_generation(family, rows, population: int, seed: int, sources) -> dict:
     -------
     dict
         ``sources``, ``rows`` (the family's rows), ``outside_box`` (rows refused: a value
-        outside the current box, a variable missing, or one the family lacks), ``designs`` (from the files, at
-        most ``population``), ``X`` (the generation, ``population`` x variables).
+        outside the current box, a variable missing, or one the family lacks), ``designs``
+        (the files' non-dominated ones, each once), ``X`` (the generation: those designs,
+        then random points up to ``population``; variables in columns).
     """
     from pymoo.util.nds.non_dominated_sorting import find_non_dominated
 
@@ -174,10 +177,8 @@ def first_generation(family, rows, population: int, seed: int, sources) -> dict:
             if key not in seen:
                 seen.add(key)
                 unique.append(k)
-        pick = (np.unique(np.linspace(0, len(unique) - 1, population).round().astype(int))
-                if len(unique) > population else range(len(unique)))
-        chosen = [unique[i][2] for i in pick]
-    X = np.random.default_rng(seed).random((population, len(variables)))
+        chosen = [k[2] for k in unique]
+    X = np.random.default_rng(seed).random((max(population, len(chosen)), len(variables)))
     for i, design in enumerate(chosen):
         X[i] = to_unit_cube(family, design)
     return {"sources": [str(s) for s in sources], "rows": len(mine),
@@ -214,14 +215,15 @@ def load_or_make(out: Path, family, seed: int, population: int, rows, sources,
         try:
             start = json.loads(path.read_text(encoding="utf-8"))
             X = np.asarray(start["X"], dtype=float)
-            ok = (X.shape == (population, n) and bool(np.all((X >= 0) & (X <= 1)))
+            ok = (X.ndim == 2 and X.shape[0] >= population and X.shape[1] == n
+                  and bool(np.all((X >= 0) & (X <= 1)))
                   and isinstance(start.get("sources"), list))
         except (OSError, ValueError, KeyError, TypeError):
             ok = False
         if not ok:
             raise WarmStartError(f"{path}: not the warm start of {family.name} with a "
-                                 f"population of {population} and {n} variables; move it "
-                                 f"away or search with another --seed")
+                                 f"population of at least {population} and {n} variables; "
+                                 f"move it away or search with another --seed")
         if sources and [str(s) for s in sources] != start["sources"]:
             raise WarmStartError(f"{path}: {family.name} with seed {seed} was started from "
                                  f"{', '.join(map(str, start['sources']))}; search with "
