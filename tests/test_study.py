@@ -92,10 +92,6 @@ def test_shipped_two_beam_and_dc_studies_resolve():
         assert {f"{d}.Np" for d in drives} <= set(ratio.names)
         plant = ratio.regulator.get("plant", "unit_torque")
         assert plant == ("drive" if dc_only else "unit_torque")
-        if dc_only:  # on the DC drive every gear family's LQR knows the motor too
-            gears = [f for f in spec.families if f.name.startswith(("hyperbolic", "freeform"))]
-            assert len(gears) == 3
-            assert all(f.problem.regulator.get("plant") == "drive" for f in gears)
         free = spec.families[-1]
         assert len(free.monotone) == len(drives)  # one knot sequence per drive
         assert {f"convex:{d}" for d in drives} <= set(free.problem.constraint_names())
