@@ -95,9 +95,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--families", metavar="A,B", help="run only these families (each once)")
     p.add_argument("--warm-start", action="append", metavar="CSV", default=[],
                    help="start each family's first generation from its designs in a study's "
-                        "fronts.csv (the non-dominated ones inside its current box, at most a "
-                        "population; the rest random). Repeat to pool several files. Kept in "
-                        "DIR/warm_start/ so that --resume with the same --seed replays it")
+                        "fronts.csv: every non-dominated one inside its current box, simulated "
+                        "again, filled at random up to a population. Repeat to pool several "
+                        "files. Kept in DIR/warm_start/ so that --resume with the same --seed "
+                        "replays it without the file")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
     p.add_argument("--workers", type=int, metavar="N",
                    help="local cluster size (default one per core); 0 in this process")
