@@ -24,6 +24,9 @@ the reference that the front dominates). A family stops when it changed by less 
 ``generations``. The rule reads only the values of the designs, so a resumed run stops where
 the first would have; a resumed run with a larger ``generations`` replays the designs of the
 first from the log and goes on.
+
+Warm start: the first generation may instead hold the designs of earlier fronts
+(:mod:`orchestrator.study.warm`, ``--warm-start``).
 """
 
 from __future__ import annotations
@@ -179,8 +182,9 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
     on_generation : callable, optional
         Called with the :class:`FamilyRun` after every generation.
     warm_start : dict, optional
-        The first generation (``X``, population x variables in the unit cube) and where it
-        came from (:func:`orchestrator.study.warm.load_or_make`); random without it.
+        The first generation (``X``: at least a population of points in the unit cube, one
+        column per variable; NSGA-II's survival keeps a population of a larger one) and where
+        it came from (:func:`orchestrator.study.warm.load_or_make`); random without it.
 
     Returns
     -------
