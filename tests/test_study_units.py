@@ -690,7 +690,7 @@ def _fronts_file(path, rows, design_names):
 
 
 def test_a_design_maps_to_the_unit_cube_and_back_through_the_monotone_knots(spec):
-    from orchestrator.study.warm import to_unit_cube
+    from orchestrator.study.search import to_unit_cube
 
     free = next(f for f in spec.families if f.name == "freeform_convex")
     rng = np.random.default_rng(4)
@@ -704,7 +704,8 @@ def test_a_design_maps_to_the_unit_cube_and_back_through_the_monotone_knots(spec
 
 
 def test_a_warm_start_takes_the_familys_best_designs_inside_its_box(spec, tmp_path):
-    from orchestrator.study.warm import first_generation, read_fronts, to_unit_cube
+    from orchestrator.study.search import to_unit_cube
+    from orchestrator.study.warm import first_generation, read_fronts
 
     hyp = next(f for f in spec.families if f.name == "hyperbolic_convex")
     names = [v.name for v in hyp.problem.variables]

@@ -100,6 +100,12 @@ class DesignVariable:
         """Bounds in the search coordinate: ``(0, 1)``."""
         return 0.0, 1.0
 
+    def holds(self, value) -> bool:
+        """Whether ``value`` is one of the choices, or lies within the bounds."""
+        if self.choices:
+            return value in self.choices
+        return self.lower <= value <= self.upper
+
 
 @dataclass(frozen=True)
 class DesignProblem:

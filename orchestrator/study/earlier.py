@@ -23,12 +23,6 @@ from .search import objectives_of
 __all__ = ["logged_designs", "run_alone"]
 
 
-def _in_box(variable, value) -> bool:
-    if variable.choices:
-        return value in variable.choices
-    return variable.lower <= value <= variable.upper
-
-
 def logged_designs(family, evaluator, records) -> list[dict]:
     """The feasible search records of ``family`` in the log that ``records`` do not hold.
 
@@ -55,7 +49,7 @@ def logged_designs(family, evaluator, records) -> list[dict]:
         design = rec.get("design")
         if not rec.get("feasible") or rec["key"] in have or not design or set(design) != names:
             continue
-        if not all(_in_box(v, design[v.name]) for v in problem.variables):
+        if not all(v.holds(design[v.name]) for v in problem.variables):
             continue
         try:
             key = make_task(problem, problem.parameters(design), evaluator.hashes)["key"]

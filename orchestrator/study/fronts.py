@@ -17,8 +17,8 @@ import numpy as np
 
 from .search import objectives_of
 
-__all__ = ["COLUMNS", "front", "knee", "fronts_csv", "plot_fronts", "plot_hypervolume",
-           "save_axes"]
+__all__ = ["COLUMNS", "TERM_COLUMNS", "front", "knee", "fronts_csv", "plot_fronts",
+           "plot_hypervolume", "save_axes"]
 
 
 def front(records) -> list[dict]:
@@ -59,6 +59,9 @@ COLUMNS = (("tip_peak", "m"), ("tip_settling_time", "s"), ("hub_settling_time", 
            ("residual_vibration", "m"), ("q1_peak", "m"), ("peak_torque", "N.m"))
 """The terms of a record in fronts.csv and the report's tables, with their units."""
 
+TERM_COLUMNS = {name: f"{name} [{unit}]" for name, unit in COLUMNS}
+"""Each term's column in fronts.csv (name and unit), which ``--warm-start`` reads back."""
+
 
 def fronts_csv(fronts: dict) -> str:
     """``fronts.csv``: family, the :data:`COLUMNS`, every constraint, the design variables."""
@@ -69,7 +72,7 @@ def fronts_csv(fronts: dict) -> str:
             design += [d for d in rec.get("design", {}) if d not in design]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["family"] + [f"{name} [{unit}]" for name, unit in COLUMNS]
+    w.writerow(["family"] + list(TERM_COLUMNS.values())
                + [f"constraint {c}" for c in cons] + design)
     for family, recs in fronts.items():
         for rec in recs:

@@ -38,8 +38,8 @@ import numpy as np
 
 from .section import TIP_PEAK, TIP_SETTLING
 
-__all__ = ["PENALTY", "FamilyRun", "to_problem_coordinates", "objectives_of", "run_family",
-           "hypervolume", "feasible_front", "converged_at"]
+__all__ = ["PENALTY", "FamilyRun", "to_problem_coordinates", "to_unit_cube", "objectives_of",
+           "run_family", "hypervolume", "feasible_front", "converged_at"]
 
 PENALTY = 1e6
 """Objective values NSGA-II sees for a design that has none (not simulated)."""
@@ -91,6 +91,24 @@ def to_problem_coordinates(family, x) -> np.ndarray:
                 u[i] = u[i] * cap
             previous = variables[i].from_search(u[i])
     return u
+
+
+def to_unit_cube(family, design: dict) -> np.ndarray:
+    """A design of ``family`` -> NSGA-II's point in the unit cube.
+
+    The inverse of :func:`to_problem_coordinates` (a warm start's designs).
+    """
+    variables = family.problem.variables
+    u = np.array([v.to_search(design[v.name]) for v in variables], dtype=float)
+    x = u.copy()
+    for sequence in family.monotone:
+        previous = None
+        for i in sequence:
+            if previous is not None:
+                cap = min(max(variables[i].to_search(previous), 0.0), 1.0)
+                x[i] = u[i] / cap if cap > 0.0 else 0.0
+            previous = design[variables[i].name]
+    return np.clip(x, 0.0, 1.0)
 
 
 def objectives_of(rec) -> tuple[float, float]:

@@ -28,13 +28,15 @@ from pathlib import Path
 import numpy as np
 
 from ..files import atomic_write_text
-from .fronts import COLUMNS
+from .fronts import TERM_COLUMNS
+from .search import to_unit_cube
+from .section import TIP_PEAK, TIP_SETTLING
 
-__all__ = ["WarmStartError", "read_fronts", "first_generation", "to_unit_cube",
-           "stored_start", "load_or_make", "save", "PEAK_COLUMN", "SETTLING_COLUMN"]
+__all__ = ["WarmStartError", "read_fronts", "first_generation", "stored_start",
+           "load_or_make", "save", "PEAK_COLUMN", "SETTLING_COLUMN"]
 
-PEAK_COLUMN = "tip_peak [m]"
-SETTLING_COLUMN = "tip_settling_time [s]"
+PEAK_COLUMN = TERM_COLUMNS[TIP_PEAK]
+SETTLING_COLUMN = TERM_COLUMNS[TIP_SETTLING]
 """The columns of ``fronts.csv`` that rank a warm start's designs."""
 
 
@@ -74,7 +76,7 @@ def read_fronts(path) -> list[dict]:
         raise WarmStartError(f"{path}: expected the columns {', '.join(need)} of a study's "
                              f"fronts.csv")
     # the design variables: every column but the family, the terms and the constraints
-    terms = {f"{name} [{unit}]" for name, unit in COLUMNS}
+    terms = set(TERM_COLUMNS.values())
     design = [c for c in header if c != "family" and c not in terms
               and not c.startswith("constraint ")]
     out = []
@@ -102,29 +104,11 @@ def read_fronts(path) -> list[dict]:
     return out
 
 
-def to_unit_cube(family, design: dict) -> np.ndarray:
-    """A design of ``family`` -> NSGA-II's point in the unit cube.
-
-    The inverse of :func:`orchestrator.study.search.to_problem_coordinates`.
-    """
-    variables = family.problem.variables
-    u = np.array([v.to_search(design[v.name]) for v in variables], dtype=float)
-    x = u.copy()
-    for sequence in family.monotone:
-        previous = None
-        for i in sequence:
-            if previous is not None:
-                cap = min(max(variables[i].to_search(previous), 0.0), 1.0)
-                x[i] = u[i] / cap if cap > 0.0 else 0.0
-            previous = design[variables[i].name]
-    return np.clip(x, 0.0, 1.0)
-
-
 def _value(variable, v):
     """A file's value as the variable's (a categorical one's choice), or None outside the box."""
     if variable.choices:
-        return int(v) if v == int(v) and int(v) in variable.choices else None
-    return v if variable.lower <= v <= variable.upper else None
+        v = int(v) if v == int(v) else v
+    return v if variable.holds(v) else None
 
 
 def first_generation(family, rows, population: int, seed: int, sources) -> dict:
