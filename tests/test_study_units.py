@@ -802,3 +802,9 @@ def test_a_stored_warm_start_is_replayed_and_a_different_one_refused(spec, tmp_p
         load_or_make(out, hyp, 1, 8, rows, [str(tmp_path / "other.csv")], resume=True)
     with pytest.raises(WarmStartError, match="population of at least 16"):
         load_or_make(out, hyp, 1, 16, [], [], resume=True)
+    # a stored file is untrusted: one without its summary would fail the search mid-run
+    stored = json.loads((out / "warm_start" / "hyperbolic_convex_seed1.json").read_text())
+    del stored["rows"]
+    (out / "warm_start" / "hyperbolic_convex_seed1.json").write_text(json.dumps(stored))
+    with pytest.raises(WarmStartError, match="not the warm start of hyperbolic_convex"):
+        load_or_make(out, hyp, 1, 8, [], [], resume=True)

@@ -201,7 +201,10 @@ def load_or_make(out: Path, family, seed: int, population: int, rows, sources,
             X = np.asarray(start["X"], dtype=float)
             ok = (X.ndim == 2 and X.shape[0] >= population and X.shape[1] == n
                   and bool(np.all((X >= 0) & (X <= 1)))
-                  and isinstance(start.get("sources"), list))
+                  and isinstance(start.get("sources"), list)
+                  and all(isinstance(x, str) for x in start["sources"])
+                  and all(type(start.get(k)) is int and start[k] >= 0
+                          for k in ("rows", "outside_box", "designs")))
         except (OSError, ValueError, KeyError, TypeError):
             ok = False
         if not ok:
