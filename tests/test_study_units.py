@@ -401,6 +401,16 @@ def test_a_family_behind_one_its_box_holds_is_listed_where_it_is():
 def test_the_shipped_free_ratio_family_holds_the_1_to_1_shaping_family(spec):
     ratio = next(f for f in spec.families if f.name == "shaping_ratio")
     assert ratio.contains == ("shaping",)
+    # shaping's drive is the 1:1 one: N_p = K_t/R_a of the Table 1a motor (the FMU's 0)
+    assert ratio.contains_at == {"shaping": {"drive.Np": pytest.approx(9.3e-3 / 1.1)}}
+    shaping = next(f for f in spec.families if f.name == "shaping")
+    assert shaping.problem.fixed_value("drive.Np") == 0.0
+    assert shaping.problem.fixed_value("drive.Kt") == pytest.approx(9.3e-3)
+    assert shaping.problem.fixed_value("lqr.Q[5]") == 100.0
+    assert shaping.problem.fixed_value("drive.nothing") is None
+
+
+_AT_1_TO_1 = {"family": "shaping", "at": {"drive.Np": 9.3e-3 / 1.1}}
 
 
 @pytest.mark.parametrize("change, message", [
@@ -416,6 +426,17 @@ def test_the_shipped_free_ratio_family_holds_the_1_to_1_shaping_family(spec):
      "expected shaping_ratio's box of setpoint.shaper to hold shaping's [1, 2] but found [0, 1]"),
     (lambda f: f["shaping_ratio"].update(regulator={"plant": "drive"}),
      "expected shaping's LQR design (plant 'unit_torque') in shaping_ratio but found 'drive'"),
+    # shaping's own N_p is the FMU's 0 (which the drive reads as K_t/R_a): outside the box
+    (lambda f: f["shaping_ratio"].update(contains=["shaping"]),
+     "expected shaping_ratio's box of drive.Np to hold shaping's drive.Np = 0 but found "
+     "[0.000845455, 0.211364] (give its value in \"at\""),
+    (lambda f: f["shaping_ratio"].update(contains=[dict(_AT_1_TO_1, at={"drive.Np": 1.0})]),
+     "expected shaping_ratio's box of drive.Np to hold shaping's drive.Np = 1 but found"),
+    (lambda f: f["shaping_ratio"].update(contains=[
+        dict(_AT_1_TO_1, at={"drive.Np": 0.01, "setpoint.T": 2.0})]),
+     "expected a variable of shaping_ratio that shaping does not vary but found 'setpoint.T'"),
+    (lambda f: f["shaping_ratio"].update(contains=[_AT_1_TO_1, _AT_1_TO_1]),
+     "expected each family once but found 'shaping' again"),
 ])
 def test_a_contains_claim_the_boxes_do_not_bear_is_refused_at_its_place(change, message):
     raw = json.loads(SHIPPED.read_text())
@@ -423,7 +444,7 @@ def test_a_contains_claim_the_boxes_do_not_bear_is_refused_at_its_place(change, 
     with pytest.raises(ScenarioError) as info:
         study_spec(parse_scenario(raw, SHIPPED))
     found = [(p.path, p.message) for p in info.value.problems]
-    assert any(path == "$.study.families.shaping_ratio.contains[0]" and message in text
+    assert any(path.startswith("$.study.families.shaping_ratio.contains[") and message in text
                for path, text in found), found
 
 
@@ -735,6 +756,33 @@ def test_a_warm_start_takes_the_familys_best_designs_inside_its_box(spec, tmp_pa
     assert start == first_generation(hyp, read, population=8, seed=5, sources=[path])
     few = np.array(first_generation(hyp, read, population=3, seed=5, sources=[path])["X"])
     np.testing.assert_allclose(few, X[:6], atol=1e-12)
+
+
+def test_a_warm_start_takes_the_designs_of_a_family_it_contains_at_its_fixed_values(spec,
+                                                                                   tmp_path):
+    from orchestrator.study.warm import first_generation, read_fronts
+
+    ratio = next(f for f in spec.families if f.name == "shaping_ratio")
+    shaping = next(f for f in spec.families if f.name == "shaping")
+    inner = [v.name for v in shaping.problem.variables]
+    rng = np.random.default_rng(3)
+    one_to_one = [shaping.problem.design(rng.random(len(inner))) for _ in range(3)]
+    free = ratio.problem.design(rng.random(len(ratio.problem.variables)))
+    rows = [("shaping", 0.04 - 0.01 * i, 3.0 + i, d) for i, d in enumerate(one_to_one)]
+    rows += [("shaping_ratio", 0.035, 3.5, free),
+             ("shaping", 0.001, 1.0, dict(one_to_one[0], **{"drive.Np": 0.01})),  # not 1:1
+             ("shaping", 0.05, 4.5, one_to_one[0])]                               # dominated
+    path = _fronts_file(tmp_path / "fronts.csv", rows, inner + ["drive.Np"])
+    start = first_generation(ratio, read_fronts(path), population=6, seed=1, sources=[path])
+    assert (start["rows"], start["outside_box"], start["designs"]) == (6, 1, 4)
+    got = [ratio.problem.design(to_problem_coordinates(ratio, x)) for x in start["X"][:4]]
+    # by settling time: the three 1:1 designs with free's between the first and the second
+    for d, want in zip(got, [one_to_one[0], free, one_to_one[1], one_to_one[2]], strict=True):
+        want = {"drive.Np": 9.3e-3 / 1.1, **want}
+        assert d == pytest.approx(want, rel=1e-9)
+    # the family it contains takes nothing of this one's
+    alone = first_generation(shaping, read_fronts(path), population=6, seed=1, sources=[path])
+    assert alone["designs"] == 3
 
 
 @pytest.mark.parametrize("text, message", [

@@ -214,6 +214,34 @@ class DesignProblem:
                     params[f"{ctrl}.G[{i + 1},{k + 1}]"] = float(G[i, k])
         return params
 
+    def fixed_value(self, name: str):
+        """The value the undesigned variable ``name`` has in every design of this problem.
+
+        An LQR weight ``lqr.Q[i]`` / ``lqr.R[i]``: the ``regulator`` section's; an FMU
+        variable ``instance.variable``: the scenario's parameter, else the FMU's declared
+        start value.
+
+        Returns
+        -------
+        float or int or None
+            None when the problem has no such variable or it declares no start value.
+        """
+        inst, _, var = name.partition(".")
+        if inst == LQR_INSTANCE:
+            m = _LQR_NAME.match(var)
+            if self.regulator is None or m is None:
+                return None
+            weights = self.regulator[m.group(1)]
+            i = int(m.group(2)) - 1
+            return float(weights[i]) if i < len(weights) else None
+        instance = self.evaluation.instances.get(inst)
+        if instance is None:
+            return None
+        if var in instance.parameters:
+            return instance.parameters[var]
+        info = read_description(instance.fmu).variables.get(var)
+        return None if info is None else info.start
+
     def _drives(self, params):
         """The reference's drive components at the design's parameters."""
         return [self._component(d, params, keep_variants=False)

@@ -61,6 +61,9 @@ class VariableInfo:
         Declared nominal value (FMI 3.0 continuous states declare one), else None.
     derivative_of : str or None
         For a state derivative, the name of the state it is the derivative of.
+    start : float or int or None
+        Declared start value of a floating-point or integer variable (None if it declares
+        none, or is of another type).
     """
 
     name: str
@@ -74,6 +77,7 @@ class VariableInfo:
     max: float | int | None
     nominal: float | None = None
     derivative_of: str | None = None
+    start: float | int | None = None
 
     @property
     def is_real(self) -> bool:
@@ -191,9 +195,9 @@ class FmuDescription:
 _CACHE: dict[tuple, FmuDescription] = {}
 
 
-def _bound(var, which):
+def _bound(var, which, declared=True):
     text = getattr(var, which, None)
-    if text is None and getattr(var, "declaredType", None) is not None:
+    if text is None and declared and getattr(var, "declaredType", None) is not None:
         text = getattr(var.declaredType, which, None)
     if text is None:
         return None
@@ -266,7 +270,9 @@ def _read(path: Path, wanted: str) -> FmuDescription:
             v.name, v.valueReference, v.type, v.causality, v.variability, unit,
             v.description or "", _bound(v, "min"), _bound(v, "max"),
             None if nominal is None else float(nominal),
-            None if derivative is None else derivative.name)
+            None if derivative is None else derivative.name,
+            _bound(v, "start", declared=False) if v.type in REAL_TYPES | INTEGER_TYPES
+            else None)
     dependencies = {u.variable.name: (None if u.dependencies is None
                                       else [d.name for d in u.dependencies])
                     for u in md.outputs}

@@ -123,10 +123,11 @@ def _warm(fams) -> list[str]:
     if not used:
         return []
     lines = ["First generation from earlier fronts (`--warm-start`): the family's "
-             "non-dominated designs of the files inside its current box (each simulated again), "
-             "filled at random up to a population.", "",
-             "| family | designs in the first generation | family rows | outside the box | "
-             "files |", "|---|---|---|---|---|"]
+             "non-dominated designs of the files inside its current box (each simulated again; "
+             "with those of the families it contains, at their values of the variables they "
+             "do not vary), filled at random up to a population.", "",
+             "| family | designs in the first generation | rows (its own and of the families "
+             "it contains) | outside the box | files |", "|---|---|---|---|---|"]
     for fam, w in used.items():
         files = ", ".join(f"`{s}`" for s in w["sources"])
         lines.append(f"| {fam} | {w['designs']} | {w['rows']} | {w['outside_box']} | "

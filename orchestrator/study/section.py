@@ -67,6 +67,10 @@ class Family:
     contains : tuple of str
         The families whose designs this family's box also holds (``contains``, checked by
         name and box): its front must be at or below theirs.
+    contains_at : dict
+        For each family of ``contains``, the values its designs have of this family's
+        variables that it does not vary (``{"shaping": {"drive.Np": 0.00845}}``: the 1:1
+        drive's step-down ratio), so that its designs are designs of this family.
     """
 
     name: str
@@ -75,6 +79,7 @@ class Family:
     monotone: tuple = ()
     accurate: object = None
     contains: tuple = ()
+    contains_at: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -315,18 +320,27 @@ def _with_contains(families: list, declared: list, problems: list) -> list:
     """The families with their ``contains`` checked: other families, boxes held by this one's.
 
     What can be checked without simulating is checked: each named family exists, designs its
-    LQR gains in the same way (the same controller and design plant), and each of its design
+    LQR gains in the same way (the same controller and design plant), each of its design
     variables is one of this family's with a box at least as wide (a categorical variable: at
-    least its choices). That the extra variables of this family can take the
-    other's fixed values (shaping_ratio's step-down ratio the 1:1 drive's) is the file's claim.
+    least its choices), and this family's box holds the value the other has of each variable
+    that the other does not vary (shaping_ratio's step-down ratio: the 1:1 drive's, the FMU's
+    start value, or the entry's ``at``, where the FMU reads its own value otherwise). Those
+    values are the family's ``contains_at``.
     """
     by_name = {f.name: f for f in families}
     out = []
     for fam in families:
-        names = fam.spec.get("contains", [])
+        entries = fam.spec.get("contains", [])
+        names = [e if isinstance(e, str) else e["family"] for e in entries]
         mine = {v.name: v for v in fam.problem.variables}
-        for i, other in enumerate(names):
+        at = {}
+        for i, (other, entry) in enumerate(zip(names, entries, strict=True)):
             path = f"$.study.families.{fam.name}.contains[{i}]"
+            stated = {} if isinstance(entry, str) else entry["at"]
+            if other in names[:i]:
+                problems.append(Problem(path, f"expected each family once but found {other!r} "
+                                              f"again"))
+                continue
             inner = by_name.get(other)
             if other in declared and other != fam.name and inner is None:
                 continue  # that family has problems of its own, reported at its place
@@ -353,8 +367,35 @@ def _with_contains(families: list, declared: list, problems: list) -> list:
                     need = (list(v.choices) if v.choices else f"[{v.lower:g}, {v.upper:g}]")
                     problems.append(Problem(path, f"expected {fam.name}'s box of {v.name} to "
                                                   f"hold {other}'s {need} but found {have}"))
+            theirs_names = {v.name for v in inner.problem.variables}
+            for name in stated:
+                if name not in mine or name in theirs_names:
+                    problems.append(Problem(f"{path}.at.{name}", f"expected a variable of "
+                                                                 f"{fam.name} that {other} does "
+                                                                 f"not vary but found {name!r}"))
+            fixed = {}
+            for name, w in mine.items():
+                if name in theirs_names:
+                    continue
+                value = stated.get(name, inner.problem.fixed_value(name))
+                if value is None:
+                    problems.append(Problem(path, f"expected a value of {name} in {other} (a "
+                                                  f"parameter of its scenario or a start value "
+                                                  f"of its FMU, or the entry's \"at\") but "
+                                                  f"found none"))
+                elif not w.holds(value):
+                    have = (list(w.choices) if w.choices else f"[{w.lower:g}, {w.upper:g}]")
+                    where = "" if name in stated else " (give its value in \"at\" if the FMU " \
+                                                      "reads this one as another)"
+                    problems.append(Problem(path, f"expected {fam.name}'s box of {name} to "
+                                                  f"hold {other}'s {name} = {value:g} but "
+                                                  f"found {have}{where}"))
+                else:
+                    fixed[name] = value
+            at[other] = fixed
         out.append(replace(fam, contains=tuple(
-            n for n in names if n in by_name and n != fam.name)))
+            dict.fromkeys(n for n in names if n in by_name and n != fam.name)),
+            contains_at={n: v for n, v in at.items() if n in by_name and n != fam.name}))
     return out
 
 

@@ -4,8 +4,10 @@ NSGA-II's first generation is random: a second seed searches the family again fr
 and a family whose box was widened starts again too, although the designs that the narrower
 box found are inside the wider one. ``--warm-start fronts.csv`` puts a study's reported
 designs into the first generation instead: the family's rows of the file (its name in the
-``family`` column, a value for each of its variables and none else, inside its current box),
-every one of them that no other row dominates by the file's peak and settling columns. A
+``family`` column, a value for each of its variables and none else, inside its current box;
+and the rows of a family it ``contains``, at that family's values of the variables it does
+not vary: ``shaping``'s designs in ``shaping_ratio`` at the 1:1 step-down ratio), every one
+of them that no other row dominates by the file's peak and settling columns. A
 first generation of fewer than a population is filled at random; one of more is simulated
 whole, and NSGA-II's survival (rank, then crowding) keeps a population of it for the next. So
 every design of the files' fronts is simulated again, and the family's front is at least as
@@ -130,25 +132,34 @@ def first_generation(family, rows, population: int, seed: int, sources) -> dict:
     Returns
     -------
     dict
-        ``sources``, ``rows`` (the family's rows), ``outside_box`` (rows refused: a value
-        outside the current box, a variable missing, or one the family lacks), ``designs``
+        ``sources``, ``rows`` (the family's rows, and those of the families it ``contains``,
+        each taken at that family's values of the variables it does not vary),
+        ``outside_box`` (rows refused: a value outside the current box, a variable missing,
+        or one the family lacks), ``designs``
         (the files' non-dominated ones, each once), ``X`` (the generation: those designs,
         then random points up to ``population``; variables in columns).
     """
     from pymoo.util.nds.non_dominated_sorting import find_non_dominated
 
     variables = family.problem.variables
-    mine = [r for r in rows if r["family"] == family.name]
+    # this family's rows as they are; those of a family it contains at that family's values
+    # of the variables it does not vary (shaping's rows in shaping_ratio at the 1:1 N_p)
+    fixed_of = {family.name: {}, **family.contains_at}
+    mine = [r for r in rows if r["family"] in fixed_of]
     kept = []
     for r in mine:
+        fixed = fixed_of[r["family"]]
+        if set(r["values"]) & set(fixed):
+            continue  # a value the contained family does not vary: not one of its designs
+        values = {**r["values"], **fixed}
         design = {}
         for v in variables:
-            value = None if v.name not in r["values"] else _value(v, r["values"][v.name])
+            value = None if v.name not in values else _value(v, values[v.name])
             if value is None:
                 break
             design[v.name] = value
         else:
-            if set(r["values"]) - set(design):
+            if set(values) - set(design):
                 continue  # a design with variables this family lacks is another family's
             kept.append((r["peak"], r["settling"], design))
     chosen = []
