@@ -408,6 +408,10 @@ def test_the_shipped_free_ratio_family_holds_the_1_to_1_shaping_family(spec):
     assert shaping.problem.fixed_value("drive.Kt") == pytest.approx(9.3e-3)
     assert shaping.problem.fixed_value("lqr.Q[5]") == 100.0
     assert shaping.problem.fixed_value("drive.nothing") is None
+    # the non-convex law's box holds every convex design: the same variables, one fewer
+    # constraint
+    hyp = next(f for f in spec.families if f.name == "hyperbolic")
+    assert hyp.contains == ("hyperbolic_convex",) and hyp.contains_at == {"hyperbolic_convex": {}}
 
 
 _AT_1_TO_1 = {"family": "shaping", "at": {"drive.Np": 9.3e-3 / 1.1}}
