@@ -42,6 +42,9 @@ def tiny(tmp_path, families=("regulator", "hyperbolic"), cosim=False) -> Path:
     raw = json.loads(SHIPPED.read_text())
     st = raw["study"]
     st["families"] = {k: v for k, v in st["families"].items() if k in families}
+    for fam in st["families"].values():  # a family may hold only the families kept
+        fam["contains"] = [c for c in fam.get("contains", [])
+                           if (c if isinstance(c, str) else c["family"]) in families]
     # short horizon: the test checks the path, not the front
     st["evaluation"] = {"stop": 4.0, "step": 0.002, "coupling": COSIM}
     st["search"] = {"population": 4, "generations": 1, "seed": 3}

@@ -659,9 +659,10 @@ def test_a_familys_designs_from_earlier_runs_are_found_in_the_log(spec, tmp_path
 
     # after the box of c1 is widened the earlier design is still the family's, at a new x
     raw = json.loads(SHIPPED.read_text())
-    for v in raw["study"]["families"]["hyperbolic_convex"]["variables"]:
-        if v["name"] == "drive.c1":
-            v["upper"] *= 10
+    for name in ("hyperbolic_convex", "hyperbolic"):  # the second holds the first's box
+        for v in raw["study"]["families"][name]["variables"]:
+            if v["name"] == "drive.c1":
+                v["upper"] *= 10
     wide = next(f for f in study_spec(parse_scenario(raw, SHIPPED)).families
                 if f.name == "hyperbolic_convex")
     ev_wide = Evaluator(wide.problem, None, log)
