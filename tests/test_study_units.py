@@ -5,6 +5,7 @@ evaluator, so every expected value is known exactly."""
 
 import copy
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -573,6 +574,41 @@ def test_a_family_regulator_designs_on_the_dc_drive_plant():
                            rtol=1e-2)
     np.testing.assert_allclose([[theirs[f"controller.G[1,{k}]"] for k in range(1, 9)]],
                                design_gain(beam, np.diag(Q), R).G, rtol=1e-12)
+
+
+def test_a_drive_plant_held_at_another_angle_designs_on_that_angles_gear_ratio():
+    """A free-form gear's ratio falls over the slew: ``angle`` holds it where the regulator
+    settles the beam instead of at the start."""
+    from orchestrator.cosim.comparison import component_for
+    from slewgear.regulator import design_drive_gain
+
+    raw = json.loads(DC_STUDY.read_text())
+    fam = raw["study"]["families"]["freeform_convex"]
+    fam["regulator"] = {"plant": "drive", "angle": math.pi / 2}
+    spec = study_spec(parse_scenario(raw, DC_STUDY))
+    free = next(f for f in spec.families if f.name == "freeform_convex").problem
+    design = {**free.design(np.full(len(free.variables), 0.4)), "drive.knot[1]": 6.0,
+              "drive.knot[2]": 3.0, "drive.knot[3]": 1.5, "drive.knot[4]": 0.5}
+    params = free.parameters(design)
+    G = np.array([[params[f"controller.G[1,{k}]"] for k in range(1, 9)]])
+    sc = free.scenario.with_parameters({k: v for k, v in params.items()
+                                        if k.startswith("drive.")})
+    drive, beam = component_for(sc, "drive"), component_for(sc, "beam").structure
+    Q, R = np.array(free.regulator["Q"], dtype=float), np.diag(free.regulator["R"])
+    for name, value in design.items():
+        if name.startswith("lqr.Q["):
+            Q[int(name[6:-1]) - 1] = value
+    at_target = design_drive_gain(beam, [drive.gear], np.diag(Q), R, motors=[drive.motor],
+                                  angle=math.pi / 2).G
+    at_start = design_drive_gain(beam, [drive.gear], np.diag(Q), R, motors=[drive.motor]).G
+    np.testing.assert_allclose(G, at_target, rtol=1e-12)
+    assert not np.allclose(G, at_start, rtol=1e-2)  # the knots differ: so do the ratios
+    # an angle needs a drive to hold: refused on the unit-torque plant, at its place
+    fam["regulator"] = {"angle": 1.0}
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, DC_STUDY))
+    assert any(p.path.endswith("regulator.angle") and "expected 'plant': 'drive'" in p.message
+               for p in info.value.problems), [(p.path, p.message) for p in info.value.problems]
 
 
 def test_a_family_regulator_needs_the_study_regulator():

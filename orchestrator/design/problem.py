@@ -126,7 +126,8 @@ class DesignProblem:
         Constraints (defaults filled in), each with a unique ``name``.
     regulator : dict or None
         ``{"controller", "Q", "R", "plant"}`` when the regulator is parameterised by LQR
-        weights; ``plant`` is ``"unit_torque"`` (the seed's) or ``"drive"``.
+        weights; ``plant`` is ``"unit_torque"`` (the seed's) or ``"drive"``, which may name the
+        joint ``angle`` at which the gear ratios are held (the start angle, 0, when absent).
     method : str
         ``"SLSQP"``, ``"trust-constr"`` or ``"differential_evolution"``.
     options : dict
@@ -201,7 +202,8 @@ class DesignProblem:
                 if plant == "drive":
                     drives = self._drives(params)
                     G = design_drive_gain(structure, [d.gear for d in drives], np.diag(Q),
-                                          np.diag(R), motors=[d.motor for d in drives]).G
+                                          np.diag(R), motors=[d.motor for d in drives],
+                                          angle=float(self.regulator.get("angle", 0.0))).G
                 else:
                     G = design_gain(structure, np.diag(Q), np.diag(R)).G
             except (ValueError, np.linalg.LinAlgError) as exc:
@@ -456,6 +458,10 @@ class _OptimizeSection:
         if not self.scenario.reference:
             self.add(".regulator", "expected the scenario's 'reference' section (which "
                                    "instance is the beam) to design LQR gains, but found none")
+        if "angle" in reg and reg.get("plant", "unit_torque") != "drive":
+            self.add(".regulator.angle", "expected 'plant': 'drive' with an angle (the angle "
+                                         "holds the drives' gear ratio; the unit-torque plant "
+                                         "has no drive) but found the unit_torque plant")
 
     def variables(self) -> list[DesignVariable]:
         out, seen = [], {}
