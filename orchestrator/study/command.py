@@ -95,8 +95,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--families", metavar="A,B", help="run only these families (each once)")
     p.add_argument("--warm-start", action="append", metavar="CSV", default=[],
                    help="start each family's first generation from its designs in a study's "
-                        "fronts.csv: every non-dominated one inside its current box, simulated "
-                        "again, filled at random up to a population. Repeat to pool several "
+                        "fronts.csv (and those of the families it contains, at the values "
+                        "its contains entry states): every non-dominated one inside its "
+                        "current box, simulated again, filled at random up to a population. "
+                        "Repeat to pool several "
                         "files. Kept in DIR/warm_start/ so that --resume with the same --seed "
                         "replays it without the file")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
