@@ -397,6 +397,13 @@ def test_a_family_behind_one_its_box_holds_is_listed_where_it_is():
                     (3.0, 4.0))
     assert ahead[0]["behind"] == [] and "none (converged against it)" in "\n".join(
         _nesting(ahead))
+    # the inner family's own design in the outer one, re-simulated: equal to the last digits
+    same = nesting(families, {"ratio": [rec("f", 0.0192844021744, 3.0)],
+                              "shaping": [rec("g", 0.0192844010065, 3.0)]}, (3.0,))
+    assert same[0]["behind"] == []
+    apart = nesting(families, {"ratio": [rec("f", 0.01929, 3.0)],
+                               "shaping": [rec("g", 0.01928, 3.0)]}, (3.0,))
+    assert [b["settling"] for b in apart[0]["behind"]] == [3.0]  # 0.05 % is a gap
 
 
 def test_the_shipped_free_ratio_family_holds_the_1_to_1_shaping_family(spec):

@@ -17,7 +17,8 @@ from ..errors import RegulatorDesignError
 from .search import objectives_of
 
 __all__ = ["CIRCULAR", "CONVEX", "NONCIRCULAR", "family_kind", "best_at", "equal_settling",
-           "answer", "nesting", "at_bounds", "BOUND_FRACTION", "moved", "robust_verdict"]
+           "answer", "nesting", "NESTING_TOLERANCE", "at_bounds", "BOUND_FRACTION", "moved",
+           "robust_verdict"]
 
 CIRCULAR, CONVEX, NONCIRCULAR = "circular", "noncircular, convex", "noncircular, not convex"
 """The kinds of family: circular gears; noncircular and manufacturable; noncircular only."""
@@ -83,13 +84,20 @@ def answer(fronts: dict, kinds: dict, limits) -> list[dict]:
     return out
 
 
+NESTING_TOLERANCE = 1e-4
+"""Relative peak difference below which a containing family is not behind: the same design
+simulated twice at a ratio equal to the last digit (shaping's at N_p = K_t/R_a through
+shaping_ratio's unit cube) gives peaks 6e-8 apart with the accurate master at rtol 1e-8."""
+
+
 def nesting(families, fronts: dict, limits) -> list[dict]:
     """Where a family's front lies above the front of a family its box holds.
 
     A family that ``contains`` another can reach every design of the other's, so at every
     settling time its smallest peak should be at most the other's. Where it is larger (or
     where only the other has a design settled by then), its search has not found designs in
-    its own box: its front is not converged there, whatever the hypervolume rule says.
+    its own box: its front is not converged there, whatever the hypervolume rule says. Larger
+    means by more than :data:`NESTING_TOLERANCE`.
 
     Parameters
     ----------
@@ -118,7 +126,7 @@ def nesting(families, fronts: dict, limits) -> list[dict]:
                     continue
                 a = best_at(fronts[fam.name], lim)
                 peak_a = None if a is None else objectives_of(a)[0]
-                if peak_a is None or peak_a > objectives_of(b)[0]:
+                if peak_a is None or peak_a > objectives_of(b)[0] * (1.0 + NESTING_TOLERANCE):
                     behind.append({"settling": float(lim), "outer": peak_a,
                                    "inner": objectives_of(b)[0]})
             out.append({"outer": fam.name, "inner": inner, "behind": behind})
