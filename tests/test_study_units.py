@@ -904,3 +904,27 @@ def test_a_stored_warm_start_is_replayed_and_a_different_one_refused(spec, tmp_p
     (out / "warm_start" / "hyperbolic_convex_seed1.json").write_text(json.dumps(stored))
     with pytest.raises(WarmStartError, match="not the warm start of hyperbolic_convex"):
         load_or_make(out, hyp, 1, 8, [], [], resume=True)
+
+
+def test_a_two_joint_knee_writes_both_gears_and_the_smaller_margin(tmp_path):
+    """The two-beam report gave joint 1's convexity margin (0.98) for a knee whose joint-2
+    gear is concave (-0.03): both drives are written, and the margin is the smaller."""
+    from orchestrator.study.knees import write_knee
+    from slewgear.gears import convexity, gear_from_parameters
+
+    path = ROOT / "scenarios" / "two_beam_study.json"
+    spec = study_spec(parse_scenario(json.loads(path.read_text()), path))
+    hyp = next(f for f in spec.families if f.name == "hyperbolic")
+    design = {**hyp.problem.design(np.full(len(hyp.problem.variables), 0.5)),
+              "drive1.c1": 5.93, "drive1.c2": 5.02, "drive2.c1": 1.31, "drive2.c2": 3.29}
+    rec = {"parameters": hyp.problem.parameters(design), "key": "0" * 64,
+           "terms": {"tip_peak": 0.0345, "tip_settling_time": 8.33}}
+    written = write_knee(spec, hyp, rec, tmp_path)
+    margins = {d: convexity(gear_from_parameters(1, design[f"{d}.c1"], design[f"{d}.c2"])).margin
+               for d in ("drive1", "drive2")}
+    assert margins["drive1"] > 0.9 and margins["drive2"] < 0     # the case the report hid
+    assert written["convexity_margin"] == pytest.approx(min(margins.values()), rel=1e-9)
+    assert set(written["gears"]) == {"drive1", "drive2"}
+    for d in ("drive1", "drive2"):
+        assert (tmp_path / f"hyperbolic_gear_{d}" / "driver.dxf").is_file()
+    assert written["gear"] == written["gears"]["drive1"]

@@ -1,11 +1,12 @@
-"""Knee designs as files: ``knees/<family>.json`` (a scenario) and ``knees/<family>_gear/``.
+"""Knee designs as files: ``knees/<family>.json`` (a scenario) and its gears.
 
 The scenario is the study file's, with the family's instances, connections and parameters and
 the knee's FMU parameters (the LQR gains as computed for it) set on the instances, without
 ``study``, ``optimize`` and ``cases``, and with the coupling and step of the study's accurate
 simulations (by default the model-exchange master): ``orchestrate run knees/<family>.json``
-reproduces the knee as the report gives it, in seconds. The gear is written by the gear export of
-``orchestrate gear`` (:func:`orchestrator.export.gear.export_gear`).
+reproduces the knee as the report gives it, in seconds. Each drive's gear is written by the gear
+export of ``orchestrate gear`` (:func:`orchestrator.export.gear.export_gear`), into
+``knees/<family>_gear/`` (one drive) or ``knees/<family>_gear_<drive>/`` (several).
 """
 
 from __future__ import annotations
@@ -66,20 +67,31 @@ def knee_gear(raw: dict, drive: str) -> LawSpec:
 def write_knee(spec, family, rec, out: Path) -> dict:
     """Write ``out/<family>.json`` and ``out/<family>_gear/``; returns what was written.
 
+    One gear directory per drive: ``<family>_gear/`` for a single drive, else
+    ``<family>_gear_<drive>/`` for each (the two-beam structure's two joints).
+
     Returns
     -------
     dict
-        ``scenario`` (path), ``gear`` (directory or None), ``convexity_margin`` (None
-        without a gear), ``warnings``.
+        ``scenario`` (path), ``gear`` (the first drive's directory, or None),
+        ``gears`` (drive -> directory), ``convexity_margin`` (the smallest over every
+        drive's two pitch curves; None without a drive), ``warnings``.
     """
     out.mkdir(parents=True, exist_ok=True)
     raw = knee_scenario(spec, family, rec, out)
     path = out / f"{family.name}.json"
     atomic_write_text(path, json.dumps(raw, indent=2) + "\n")
     drives = (spec.scenario.reference or {}).get("drives", [])
-    result = {"scenario": path, "gear": None, "convexity_margin": None, "warnings": []}
-    if drives:
-        gear = export_gear(knee_gear(raw, drives[0]), out / f"{family.name}_gear")
-        result.update(gear=gear.out, convexity_margin=float(gear.report["margin"]),
-                      warnings=list(gear.warnings))
+    result = {"scenario": path, "gear": None, "gears": {}, "convexity_margin": None,
+              "warnings": []}
+    for drive in drives:
+        name = f"{family.name}_gear" if len(drives) == 1 else f"{family.name}_gear_{drive}"
+        gear = export_gear(knee_gear(raw, drive), out / name)
+        margin = float(gear.report["margin"])
+        result["gears"][drive] = gear.out
+        result["gear"] = result["gear"] or gear.out
+        result["convexity_margin"] = (margin if result["convexity_margin"] is None
+                                      else min(result["convexity_margin"], margin))
+        result["warnings"] += [f"{drive}: {w}" if len(drives) > 1 else w
+                               for w in gear.warnings]
     return result

@@ -171,9 +171,9 @@ def _fronts(fams) -> list[str]:
         lines.append(_row(fam, e.get("knee") or {},
                           (e["kind"], str(e["front_size"]),
                            _f((e.get("knee") or {}).get("convexity_margin")))))
-    lines += ["", "Convexity margin: the smaller of the two pitch curves' margins (1 for a "
-              "circle, < 0 where a curve is concave). Residual: the peak tip deflection once "
-              "the joint angles have settled.", "",
+    lines += ["", "Convexity margin: the smallest of the pitch curves' margins, two per drive "
+              "(1 for a circle, < 0 where a curve is concave). Residual: the peak tip "
+              "deflection once the joint angles have settled.", "",
               "### What the accurate simulation changed", "",
               "| family | search front | re-simulated front | largest peak change | largest "
               "settling change [s] | verdict changed |", "|---|---|---|---|---|---|"]
