@@ -367,36 +367,44 @@ def _with_contains(families: list, declared: list, problems: list) -> list:
                     need = (list(v.choices) if v.choices else f"[{v.lower:g}, {v.upper:g}]")
                     problems.append(Problem(path, f"expected {fam.name}'s box of {v.name} to "
                                                   f"hold {other}'s {need} but found {have}"))
-            theirs_names = {v.name for v in inner.problem.variables}
-            for name in stated:
-                if name not in mine or name in theirs_names:
-                    problems.append(Problem(f"{path}.at.{name}", f"expected a variable of "
-                                                                 f"{fam.name} that {other} does "
-                                                                 f"not vary but found {name!r}"))
-            fixed = {}
-            for name, w in mine.items():
-                if name in theirs_names:
-                    continue
-                value = stated.get(name, inner.problem.fixed_value(name))
-                if value is None:
-                    problems.append(Problem(path, f"expected a value of {name} in {other} (a "
-                                                  f"parameter of its scenario or a start value "
-                                                  f"of its FMU, or the entry's \"at\") but "
-                                                  f"found none"))
-                elif not w.holds(value):
-                    have = (list(w.choices) if w.choices else f"[{w.lower:g}, {w.upper:g}]")
-                    where = "" if name in stated else " (give its value in \"at\" if the FMU " \
-                                                      "reads this one as another)"
-                    problems.append(Problem(path, f"expected {fam.name}'s box of {name} to "
-                                                  f"hold {other}'s {name} = {value:g} but "
-                                                  f"found {have}{where}"))
-                else:
-                    fixed[name] = value
-            at[other] = fixed
+            at[other] = _fixed_values(fam, inner, stated, path, problems)
         out.append(replace(fam, contains=tuple(
             dict.fromkeys(n for n in names if n in by_name and n != fam.name)),
             contains_at={n: v for n, v in at.items() if n in by_name and n != fam.name}))
     return out
+
+
+def _fixed_values(fam, inner, stated: dict, path: str, problems: list) -> dict:
+    """``inner``'s values of the variables of ``fam`` that it does not vary, checked in the box.
+
+    Each is the entry's ``at`` value, else ``inner``'s own (:meth:`DesignProblem.fixed_value`).
+    """
+    mine = {v.name: v for v in fam.problem.variables}
+    theirs = {v.name for v in inner.problem.variables}
+    for name in stated:
+        if name not in mine or name in theirs:
+            problems.append(Problem(f"{path}.at.{name}", f"expected a variable of {fam.name} "
+                                                         f"that {inner.name} does not vary but "
+                                                         f"found {name!r}"))
+    fixed = {}
+    for name, w in mine.items():
+        if name in theirs:
+            continue
+        value = stated[name] if name in stated else inner.problem.fixed_value(name)
+        if value is None:
+            problems.append(Problem(path, f"expected a value of {name} in {inner.name} (a "
+                                          f"parameter of its scenario or a start value of its "
+                                          f"FMU, or the entry's \"at\") but found none"))
+        elif not w.holds(value):
+            have = list(w.choices) if w.choices else f"[{w.lower:g}, {w.upper:g}]"
+            where = ("" if name in stated else
+                     " (give its value in \"at\" if the FMU reads this one as another)")
+            problems.append(Problem(path, f"expected {fam.name}'s box of {name} to hold "
+                                          f"{inner.name}'s {name} = {value:g} but found "
+                                          f"{have}{where}"))
+        else:
+            fixed[name] = value
+    return fixed
 
 
 def _reference(study: dict, families, problems: list) -> tuple:
