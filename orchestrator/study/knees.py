@@ -82,16 +82,12 @@ def write_knee(spec, family, rec, out: Path) -> dict:
     path = out / f"{family.name}.json"
     atomic_write_text(path, json.dumps(raw, indent=2) + "\n")
     drives = (spec.scenario.reference or {}).get("drives", [])
-    result = {"scenario": path, "gear": None, "gears": {}, "convexity_margin": None,
-              "warnings": []}
+    gears, margins, warnings = {}, [], []
     for drive in drives:
         name = f"{family.name}_gear" if len(drives) == 1 else f"{family.name}_gear_{drive}"
         gear = export_gear(knee_gear(raw, drive), out / name)
-        margin = float(gear.report["margin"])
-        result["gears"][drive] = gear.out
-        result["gear"] = result["gear"] or gear.out
-        result["convexity_margin"] = (margin if result["convexity_margin"] is None
-                                      else min(result["convexity_margin"], margin))
-        result["warnings"] += [f"{drive}: {w}" if len(drives) > 1 else w
-                               for w in gear.warnings]
-    return result
+        gears[drive] = gear.out
+        margins.append(float(gear.report["margin"]))
+        warnings += [f"{drive}: {w}" if len(drives) > 1 else w for w in gear.warnings]
+    return {"scenario": path, "gear": next(iter(gears.values()), None), "gears": gears,
+            "convexity_margin": min(margins, default=None), "warnings": warnings}

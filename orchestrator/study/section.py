@@ -308,6 +308,13 @@ def _box_holds(outer, inner) -> bool:
     return outer.lower <= inner.lower and inner.upper <= outer.upper
 
 
+def _box_text(variable) -> str:
+    """A design variable's box as a message gives it: its choices, or ``[lower, upper]``."""
+    if variable.choices:
+        return str(list(variable.choices))
+    return f"[{variable.lower:g}, {variable.upper:g}]"
+
+
 def _lqr_design(problem) -> dict:
     """How a family designs its LQR gains, without the weights (the controller, the plant)."""
     if problem.regulator is None:
@@ -362,15 +369,12 @@ def _with_contains(families: list, declared: list, problems: list) -> list:
                                                   f"{v.name} among {fam.name}'s but it is not "
                                                   f"(the box cannot hold {other}'s designs)"))
                 elif not _box_holds(mine[v.name], v):
-                    w = mine[v.name]
-                    have = (list(w.choices) if w.choices else f"[{w.lower:g}, {w.upper:g}]")
-                    need = (list(v.choices) if v.choices else f"[{v.lower:g}, {v.upper:g}]")
                     problems.append(Problem(path, f"expected {fam.name}'s box of {v.name} to "
-                                                  f"hold {other}'s {need} but found {have}"))
+                                                  f"hold {other}'s {_box_text(v)} but found "
+                                                  f"{_box_text(mine[v.name])}"))
             at[other] = _fixed_values(fam, inner, stated, path, problems)
-        out.append(replace(fam, contains=tuple(
-            dict.fromkeys(n for n in names if n in by_name and n != fam.name)),
-            contains_at={n: v for n, v in at.items() if n in by_name and n != fam.name}))
+        # ``at`` holds each other family found, once, in the file's order
+        out.append(replace(fam, contains=tuple(at), contains_at=at))
     return out
 
 
@@ -396,12 +400,11 @@ def _fixed_values(fam, inner, stated: dict, path: str, problems: list) -> dict:
                                           f"parameter of its scenario or a start value of its "
                                           f"FMU, or the entry's \"at\") but found none"))
         elif not w.holds(value):
-            have = list(w.choices) if w.choices else f"[{w.lower:g}, {w.upper:g}]"
             where = ("" if name in stated else
                      " (give its value in \"at\" if the FMU reads this one as another)")
             problems.append(Problem(path, f"expected {fam.name}'s box of {name} to hold "
                                           f"{inner.name}'s {name} = {value:g} but found "
-                                          f"{have}{where}"))
+                                          f"{_box_text(w)}{where}"))
         else:
             fixed[name] = value
     return fixed
