@@ -524,6 +524,46 @@ def test_robust_verdict_needs_the_draw_ranges_apart():
     assert robust_verdict(rob, "a", "missing") is None
 
 
+def test_the_draws_settled_by_the_compared_time_are_counted_per_design():
+    from orchestrator.study.answer import settled_draws
+    from orchestrator.study.report import _answer
+    from orchestrator.study.robustness import summary
+
+    draws = [rec("d1", 0.020, 3.4), rec("d2", 0.021, 3.6), rec("d3", 0.019, 3.2, False),
+             {"key": "d4", "feasible": False, "status": "failed"}]
+    s = summary(draws)
+    assert s["settling_times"] == [3.4, 3.6, None, None]  # infeasible or failed: not settled
+    assert settled_draws(s, 3.5) == (1, 4) and settled_draws(s, 4.0) == (2, 4)
+    assert settled_draws({"tip_peak": {}}, 3.5) is None  # a summary from before the count
+
+    def entry(p5, p95, times):
+        return {"draws": len(times), "tip_peak": {"mean": (p5 + p95) / 2, "p5": p5, "p95": p95},
+                "settling_times": times}
+
+    rob = {"gear@3.5s": entry(0.030, 0.034, [3.3, 3.4, 3.9, 4.8]),
+           "circ@3.5s": entry(0.040, 0.050, [3.45, 3.46, 3.47, 3.48]),
+           "gear@4s": entry(0.024, 0.027, [3.6, 3.7, 3.8, 3.9]),
+           "circ@4s": entry(0.029, 0.031, [3.9, 3.95, 3.96, 3.97])}
+
+    def side(family, peak, name):
+        return {"family": family, "tip_peak": peak, "robustness": name}
+
+    rows = [{"settling": t, "gain": g / c - 1, "circular": side("shaping", c, f"circ@{t:g}s"),
+             "convex": side("freeform_convex", g, f"gear@{t:g}s")}
+            for t, g, c in ((3.5, 0.0332, 0.0442), (4.0, 0.0257, 0.0307))]
+    summary_ = {"families": {"shaping": {}, "freeform_convex": {}},
+                "equal_settling": {}, "robustness": rob, "answer": rows}
+    text = "\n".join(_answer(summary_))
+    # both peaks hold in the draws, but at 3.5 s the gear settles late in two of four draws
+    assert "| holds: gear@3.5s's knee peak stays below circ@3.5s's in the draws " in text
+    assert "| shaping 4/4, freeform_convex 2/4 |" in text
+    assert "| shaping 4/4, freeform_convex 4/4 |" in text
+    assert ("- Where the gear's smaller peak holds in the draws and the gear design settles "
+            "by then in every draw: 4 s.") in text
+    rob["gear@4s"]["settling_times"][0] = None  # one infeasible draw
+    assert "settles by then in every draw: none." in "\n".join(_answer(summary_))
+
+
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
                             "ignore:invalid value encountered:RuntimeWarning")
 def test_an_accurate_run_records_a_blow_up_instead_of_raising():

@@ -18,7 +18,7 @@ from .search import objectives_of
 
 __all__ = ["CIRCULAR", "CONVEX", "NONCIRCULAR", "family_kind", "best_at", "equal_settling",
            "answer", "nesting", "NESTING_TOLERANCE", "at_bounds", "BOUND_FRACTION", "moved",
-           "robust_verdict"]
+           "robust_verdict", "settled_draws"]
 
 CIRCULAR, CONVEX, NONCIRCULAR = "circular", "noncircular, convex", "noncircular, not convex"
 """The kinds of family: circular gears; noncircular and manufacturable; noncircular only."""
@@ -213,3 +213,24 @@ def robust_verdict(robustness: dict, a: str, b: str) -> str | None:
     return (f"does not hold for every draw: the 5-95 % peak ranges of {a} "
             f"({pa['p5']:.4g}-{pa['p95']:.4g} m) and {b} ({pb['p5']:.4g}-{pb['p95']:.4g} m) "
             f"overlap")
+
+
+def settled_draws(entry: dict, limit: float) -> tuple[int, int] | None:
+    """How many of a design's draws are feasible and settled by ``limit``, of how many.
+
+    Parameters
+    ----------
+    entry : dict
+        The design's robustness summary (:func:`orchestrator.study.robustness.summary`).
+    limit : float
+        The settling time the design is compared at [s].
+
+    Returns
+    -------
+    tuple of int or None
+        ``(settled, draws)``; None for a summary without the draws' settling times.
+    """
+    times = entry.get("settling_times")
+    if times is None:
+        return None
+    return sum(t is not None and t <= limit for t in times), len(times)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from .answer import CIRCULAR, CONVEX, at_bounds, moved, robust_verdict
+from .answer import CIRCULAR, CONVEX, at_bounds, moved, robust_verdict, settled_draws
 from .fronts import COLUMNS
 
 __all__ = ["REPORT_TITLE", "report_markdown", "summary_json"]
@@ -212,23 +212,15 @@ def _answer(summary) -> list[str]:
               f"{CIRCULAR} gears, at each settling time; under the robustness draws when they "
               f"were run.", "",
               "| settled by [s] | best circular | best convex noncircular | peak change | "
-              "under the draws |", "|---|---|---|---|---|"]
+              "under the draws | draws settled by then |", "|---|---|---|---|---|---|"]
     for row in summary["answer"]:
         circ, conv = row["circular"], row["convex"]
         show = [("-" if s is None else f"{s['family']} {_f(s['tip_peak'])} m")
                 for s in (circ, conv)]
         gain = "-" if row["gain"] is None else f"{100 * row['gain']:+.0f} %"
-        verdict = "-"
-        if circ is not None and conv is not None and "robustness" in circ \
-                and "robustness" in conv:
-            a, b = ((conv, circ) if conv["tip_peak"] <= circ["tip_peak"] else (circ, conv))
-            verdict = robust_verdict(rob, a["robustness"], b["robustness"]) or "-"
-            late = [s["family"] for s in (circ, conv)
-                    if rob[s["robustness"]]["tip_settling_time"]["p95"] > row["settling"]]
-            if late:
-                verdict += f"; settling beyond {row['settling']:g} s in some draws: " \
-                           f"{', '.join(late)}"
-        lines.append(f"| {row['settling']:g} | {show[0]} | {show[1]} | {gain} | {verdict} |")
+        verdict, counts = _under_draws(row, rob)
+        lines.append(f"| {row['settling']:g} | {show[0]} | {show[1]} | {gain} | {verdict} | "
+                     f"{counts} |")
     both = [r for r in summary["answer"] if r["gain"] is not None]
     wins = [r["settling"] for r in both if r["gain"] < 0]
     if not both:
@@ -242,7 +234,35 @@ def _answer(summary) -> list[str]:
     else:
         lines += ["", "- The best circular design has the smaller peak at every settling time "
                       "where both kinds have a design."]
+    if wins and any("robustness" in (r["convex"] or {}) for r in both):
+        firm = [f"{r['settling']:g}" for r in both if r["gain"] < 0 and _firm(r, rob)]
+        lines += [f"- Where the gear's smaller peak holds in the draws and the gear design "
+                  f"settles by then in every draw: {', '.join(firm) + ' s' if firm else 'none'}."]
     return lines + [""]
+
+
+def _under_draws(row, rob) -> tuple[str, str]:
+    """The answer row's peak verdict under the draws, and how many draws settle by its time."""
+    circ, conv = row["circular"], row["convex"]
+    if circ is None or conv is None or "robustness" not in circ or "robustness" not in conv:
+        return "-", "-"
+    a, b = (conv, circ) if conv["tip_peak"] <= circ["tip_peak"] else (circ, conv)
+    verdict = robust_verdict(rob, a["robustness"], b["robustness"]) or "-"
+    counts = []
+    for side in (circ, conv):
+        n = settled_draws(rob[side["robustness"]], row["settling"])
+        counts.append("?" if n is None else f"{side['family']} {n[0]}/{n[1]}")
+    return verdict, ", ".join(counts)
+
+
+def _firm(row, rob) -> bool:
+    """The gear's smaller peak holds in the draws, and it settles by the row's time in all."""
+    conv, circ = row["convex"], row["circular"]
+    if "robustness" not in conv or "robustness" not in circ:
+        return False
+    verdict = robust_verdict(rob, conv["robustness"], circ["robustness"]) or ""
+    n = settled_draws(rob[conv["robustness"]], row["settling"])
+    return verdict.startswith("holds") and n is not None and n[0] == n[1]
 
 
 def _nesting(pairs) -> list[str]:

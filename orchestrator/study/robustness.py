@@ -116,11 +116,19 @@ def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool
 
 
 def summary(records) -> dict:
-    """Mean and 5-95 % range of the tip peak and tip settling time, and the feasible count."""
+    """Mean and 5-95 % range of the tip peak and tip settling time, and the feasible count.
+
+    ``settling_times`` holds each draw's tip settling time [s] in draw order, None for a draw
+    that is infeasible (or failed): what :func:`orchestrator.study.answer.settled_draws`
+    counts against a settling time.
+    """
     F = np.array([objectives_of(r) for r in records if r.get("terms")], dtype=float)
     F = F[np.all(F < 1e5, axis=1)] if F.size else F
     res = {"draws": len(records), "simulated": int(len(F)),
-           "feasible": sum(bool(r.get("feasible")) for r in records)}
+           "feasible": sum(bool(r.get("feasible")) for r in records),
+           "settling_times": [float(objectives_of(r)[1])
+                              if r.get("feasible") and r.get("terms") else None
+                              for r in records]}
     for j, name in enumerate(("tip_peak", "tip_settling_time")):
         if len(F):
             col = F[:, j]
