@@ -179,8 +179,11 @@ def test_tiny_study_on_two_workers(tmp_path):
     assert report.startswith("# Design study:") and "| family |" in report
     for section in ("## Convergence of the search", "## Families at equal settling times",
                     "## Is a noncircular gear worth it?", "## Robustness",
+                    "## Settled by then in every draw",
                     "What the accurate simulation changed"):
         assert section in report
+    # the answer again between designs settled in both draws: a row per compared time
+    assert [r["settling"] for r in result["robust_answer"]] == list(spec.comparison)
     # a second run without --resume refuses to touch the log
     assert study_main([str(tiny(tmp_path)), "--out", str(out), "--workers", "0"]) == 2
 

@@ -564,6 +564,70 @@ def test_the_draws_settled_by_the_compared_time_are_counted_per_design():
     assert "settles by then in every draw: none." in "\n".join(_answer(summary_))
 
 
+def _draws_of(spread, calls):
+    """A fake draw(): each design's draws settle up to ``spread[family]`` s after nominal."""
+    def draw(family, r):
+        calls.append((family, r["key"]))
+        t = r["terms"]["tip_settling_time"]
+        times = [t + spread[family] * k / 3 for k in range(4)]
+        if r["key"].endswith("x"):
+            times[1] = None  # an infeasible draw
+        p = r["terms"]["tip_peak"]
+        return {"draws": 4, "settling_times": times,
+                "tip_peak": {"mean": p, "p5": 0.95 * p, "p95": 1.05 * p}}
+    return draw
+
+
+def test_the_robust_answer_bisects_each_front_for_the_designs_settled_in_every_draw():
+    from orchestrator.study.robust_answer import robust_answer
+
+    # a gear front whose draws settle up to 1 s late, a circular one up to 0.05 s late
+    gear = [rec(f"g{i}", 0.08 - 0.005 * i, 2.0 + 0.25 * i) for i in range(13)]  # to 5 s
+    circ = [rec(f"c{i}", 0.07 - 0.004 * i, 2.5 + 0.25 * i) for i in range(11)]  # to 5 s
+    fronts = {"conv": gear, "shape": circ, "reg": [rec("r0", 0.2, 2.5)],
+              "hyp": [rec("h0", 0.001, 2.0)]}  # not convex: never a pick
+    kinds = {"conv": CONVEX, "shape": CIRCULAR, "reg": CIRCULAR, "hyp": "noncircular, not convex"}
+    calls = []
+    draw = _draws_of({"conv": 1.0, "shape": 0.05, "reg": 0.0, "hyp": 0.0}, calls)
+    [row] = robust_answer(fronts, kinds, [4.0], draw)
+    # nominal best at 4 s: g8 (settles 4.0) and c6; in every draw: g4 (3.0 + 1.0) and c5
+    assert row["convex"]["key"] == "g4" and row["circular"]["key"] == "c5"
+    assert row["circular"]["draws"]["settling_times"][-1] == pytest.approx(3.8)
+    assert row["gain"] == pytest.approx(0.06 / 0.05 - 1)
+    # bisection: a handful of the 9 + 7 designs settled by 4 s, and never the other kinds'
+    # ("reg" is not drawn: its nominal best is above shaping's pick)
+    assert row["drawn"] == len(set(calls)) <= 2 * 5
+    assert {f for f, _ in calls} == {"conv", "shape"}
+    # an infeasible draw makes a design fail; nothing settled in every draw: None
+    fronts["conv"] = [rec("gx", 0.01, 2.0)]
+    [row] = robust_answer(fronts, kinds, [4.0], draw)
+    assert row["convex"] is None and row["gain"] is None and row["circular"]["key"] == "c5"
+    [row] = robust_answer(fronts, kinds, [1.0], draw)
+    assert row["circular"] is None and row["drawn"] == 0
+
+
+def test_the_report_states_the_answer_settled_in_every_draw():
+    from orchestrator.study.report import _settled
+    from orchestrator.study.robust_answer import robust_answer
+
+    gear = [rec(f"g{i}", 0.05 - 0.004 * i, 3.0 + 0.25 * i) for i in range(9)]
+    circ = [rec(f"c{i}", 0.07 - 0.004 * i, 3.0 + 0.25 * i) for i in range(9)]
+    fronts, kinds = {"conv": gear, "shape": circ}, {"conv": CONVEX, "shape": CIRCULAR}
+    draw = _draws_of({"conv": 0.9, "shape": 0.05}, [])
+    rows = robust_answer(fronts, kinds, [3.5, 4.0, 5.0], draw)
+    text = "\n".join(_settled({"robust_answer": rows}))
+    assert "## Settled by then in every draw" in text
+    # 3.5 s: no gear design settles by then in every draw (g0's latest draw: 3.9 s); the
+    # shaped command settled by 3.5 s nominally (c2) settles 0.05 s late in one: c1
+    assert "| 3.5 | shape 0.066 m (0.0627-0.0693 m, latest 3.3 s) | - | - | - | 5 |" in text
+    assert ("| 4 | shape 0.058 m (0.0551-0.0609 m, latest 3.8 s) | conv 0.05 m (0.0475-0.0525 "
+            "m, latest 3.9 s) | -14 % | holds |") in text
+    assert ("- Settled by then in every draw, a convex noncircular gear has the smaller "
+            "nominal peak at: 4, 5 s (of 4, 5 s); its peak range stays below the circular "
+            "one's at: 4, 5 s.") in text
+    assert _settled({"robust_answer": []}) == []
+
+
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
                             "ignore:invalid value encountered:RuntimeWarning")
 def test_an_accurate_run_records_a_blow_up_instead_of_raising():

@@ -27,7 +27,8 @@ from .earlier import logged_designs, run_alone
 from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
 from .report import REPORT_TITLE, report_markdown, summary_json
-from .robustness import plot_robustness, run_robustness, summary
+from .robust_answer import robust_answer
+from .robustness import design_draws, plot_robustness, run_robustness, summary
 from .search import run_family
 from .section import accurate_evaluation, family_raw, study_objective, study_spec
 from .warm import WarmStartError, load_or_make, read_fronts
@@ -346,6 +347,10 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
         for side in (row["circular"], row["convex"]):
             if side is not None and side["key"] in names:
                 side["robustness"] = names[side["key"]]
+    settled = []
+    if draws > 0 and knees:
+        settled = _settled_in_every_draw(spec, fronts, kinds, client, log, draws, out, stop,
+                                         progress)
     result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds)
     result["equal_settling"] = table
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
@@ -357,6 +362,7 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
             "at_equal_settling": run_alone(runs[fam.name].records, earlier[fam.name],
                                            spec.comparison) if keys else []}
     result["answer"] = answers
+    result["robust_answer"] = settled
     result["wall_time"] = clock.elapsed
     result["runs"] = clock.runs(complete=True)
     result["total_wall_time"] = clock.total
@@ -366,6 +372,25 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     atomic_write_text(out / "report.md", report_markdown(spec, result))
     print(f"{_PROG}: {out / 'report.md'}", file=sys.stderr)
     return EXIT_OK
+
+
+def _settled_in_every_draw(spec, fronts, kinds, client, log, draws, out, stop, progress):
+    """The answer between designs settled by each time in every draw (see robust_answer)."""
+    from tqdm import tqdm
+
+    draw = design_draws(spec, {f.name: f for f in spec.families}, client, log, draws,
+                        out / "knees", should_stop=stop)
+    limits = list(spec.comparison)
+    bar = tqdm(total=len(limits), desc="settled in every draw", unit="time",
+               disable=not progress)
+    rows = []
+    try:
+        for lim in limits:
+            rows += robust_answer(fronts, kinds, [lim], draw)
+            bar.update(1)
+    finally:
+        bar.close()
+    return rows
 
 
 def _connect(args):

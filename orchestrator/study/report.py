@@ -6,6 +6,7 @@ import math
 
 from .answer import CIRCULAR, CONVEX, at_bounds, moved, robust_verdict, settled_draws
 from .fronts import COLUMNS
+from .robust_answer import worst_settling
 
 __all__ = ["REPORT_TITLE", "report_markdown", "summary_json"]
 
@@ -265,6 +266,54 @@ def _firm(row, rob) -> bool:
     return verdict.startswith("holds") and n is not None and n[0] == n[1]
 
 
+def _settled(summary) -> list[str]:
+    """The answer between designs settled by each time in every draw (``robust_answer``)."""
+    rows = summary.get("robust_answer") or []
+    if not rows:
+        return []
+    lines = ["## Settled by then in every draw", "",
+             "The same comparison between the designs an engineer could promise for the time: "
+             "each kind's front design of smallest nominal peak whose every robustness draw is "
+             "feasible and has settled by then (found by bisection along each front; "
+             "nominal peaks, with the draws' 5-95 % range and latest settling).", "",
+             "| settled by [s] | best circular | best convex noncircular | peak change | "
+             "under the draws | designs drawn |", "|---|---|---|---|---|---|"]
+    for row in rows:
+        cells = []
+        for side in (row["circular"], row["convex"]):
+            if side is None:
+                cells.append("-")
+                continue
+            p = side["draws"]["tip_peak"]
+            cells.append(f"{side['family']} {_f(side['tip_peak'])} m ({_f(p['p5'])}-"
+                         f"{_f(p['p95'])} m, latest {_f(worst_settling(side['draws']))} s)")
+        gain = "-" if row["gain"] is None else f"{100 * row['gain']:+.0f} %"
+        verdict = "-"
+        if row["circular"] is not None and row["convex"] is not None:
+            rob = {"circular": row["circular"]["draws"], "convex": row["convex"]["draws"]}
+            a, b = (("convex", "circular") if row["gain"] <= 0 else ("circular", "convex"))
+            verdict = robust_verdict(rob, a, b) or "-"
+            verdict = verdict.split(" (")[0].split(":")[0]
+        lines.append(f"| {row['settling']:g} | {cells[0]} | {cells[1]} | {gain} | {verdict} | "
+                     f"{row['drawn']} |")
+    both = [r for r in rows if r["gain"] is not None]
+    wins = [f"{r['settling']:g}" for r in both if r["gain"] < 0]
+    held = [f"{r['settling']:g}" for r in both if r["gain"] < 0 and (robust_verdict(
+        {"c": r["convex"]["draws"], "o": r["circular"]["draws"]}, "c", "o") or "").startswith(
+        "holds")]
+    compared = ", ".join(f"{r['settling']:g}" for r in both)
+    if not both:
+        lines += ["", "- At none of these times do both kinds have a design settled by then in "
+                      "every draw."]
+    else:
+        lines += ["", f"- Settled by then in every draw, a convex noncircular gear has the "
+                      f"smaller nominal peak at: {', '.join(wins) + ' s' if wins else 'none'} "
+                      f"(of {compared} s); "
+                      f"its peak range stays below the circular one's at: "
+                      f"{', '.join(held) + ' s' if held else 'none'}."]
+    return lines + [""]
+
+
 def _nesting(pairs) -> list[str]:
     """The check of each family against the families its box holds (``contains``)."""
     if not pairs:
@@ -316,7 +365,7 @@ def report_markdown(spec, summary: dict) -> str:
     lines += ["## The seed's cases (re-simulated)", ""] + _table_head("case", ("feasible",))
     for case, e in summary["seed_cases"].items():
         lines.append(_row(case, e, ("yes" if e["feasible"] else f"no ({e['status']})",)))
-    lines += [""] + _answer(summary) + _robustness(spec, summary)
+    lines += [""] + _answer(summary) + _settled(summary) + _robustness(spec, summary)
     empty = [f for f, e in fams.items() if not e.get("knee")]
     if empty:
         lines += [f"No feasible design found for: {', '.join(empty)} (within the budget).", ""]

@@ -25,7 +25,7 @@ from .fronts import save_axes
 from .search import objectives_of
 from .section import accurate_evaluation, study_objective
 
-__all__ = ["robustness_problem", "run_robustness", "summary", "plot_robustness"]
+__all__ = ["robustness_problem", "run_robustness", "summary", "design_draws", "plot_robustness"]
 
 
 def robustness_problem(spec, family, knee_raw: dict):
@@ -137,6 +137,37 @@ def summary(records) -> dict:
         else:
             res[name] = {"mean": math.nan, "p5": math.nan, "p95": math.nan}
     return res
+
+
+def design_draws(spec, families: dict, client, log, draws: int, out, should_stop=None):
+    """A cached ``draw(family, record)`` -> the summary of a front design's draws.
+
+    For :func:`orchestrator.study.robust_answer.robust_answer`: the design's knee scenario
+    (:func:`orchestrator.study.knees.knee_scenario`, not written) under the robustness draws,
+    each design simulated once however often it is asked for.
+
+    Parameters
+    ----------
+    families : dict
+        Family name -> Family.
+    out : Path
+        The study's knee directory (only named in the scenarios, nothing is written there).
+    """
+    from .knees import knee_scenario
+
+    cache = {}
+
+    def draw(family: str, rec: dict) -> dict:
+        if rec["key"] not in cache:
+            fam = families[family]
+            name = f"{family}@{rec['key'][:12]}"
+            raw = knee_scenario(spec, fam, rec, out)
+            cache[rec["key"]] = summary(run_robustness(
+                spec, {name: (fam, raw)}, client, log, draws, progress=False,
+                should_stop=should_stop)[name])
+        return cache[rec["key"]]
+
+    return draw
 
 
 def plot_robustness(results: dict, knees: dict, path) -> None:
