@@ -817,6 +817,11 @@ def test_a_familys_designs_from_earlier_runs_are_found_in_the_log(spec, tmp_path
     assert moved["key"] == earlier["key"] and moved["x"][0] < earlier["x"][0]
     assert wide.problem.design(moved["x"])["drive.c1"] == pytest.approx(
         earlier["design"]["drive.c1"], rel=1e-12)
+    # served from the log to the widened family, the record carries the widened x: the
+    # accurate re-simulation from it is the logged design (not the one the old x maps to)
+    [served] = Evaluator(wide.problem, None, log).records([moved["x"]])
+    assert served["key"] == earlier["key"] and served["x"] == moved["x"]
+    assert earlier["x"] != moved["x"] and log.records[1]["x"] == earlier["x"]  # log as it was
     # a box narrowed past a design leaves that design out
     for v in raw["study"]["families"]["hyperbolic_convex"]["variables"]:
         if v["name"] == "drive.c1":

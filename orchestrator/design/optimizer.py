@@ -228,7 +228,19 @@ class Evaluator:
             self._run(todo)
         if short is not None:
             raise BudgetExhausted(short)
-        return [self.cache[t["key"]] for t in tasks]
+        return [self._at(self.cache[t["key"]], x) for x, t in zip(points, tasks, strict=True)]
+
+    @staticmethod
+    def _at(rec: dict, x) -> dict:
+        """``rec`` with the search coordinates ``x`` it was asked for at.
+
+        A design logged by a run whose box was narrower (or whose problem mapped it
+        otherwise) has the same key at other search coordinates, and a caller that simulates
+        it again from ``x`` (the study's accurate re-simulation) must get this design, not
+        the one the logged coordinates now map to.
+        """
+        x = [float(v) for v in x]
+        return rec if rec.get("x") == x else {**rec, "x": x}
 
     def _exhausted(self, asked: int, room: int) -> str:
         """Why the budget stops the run: exactly what was asked for and what fitted."""
