@@ -262,8 +262,8 @@ def _firm(row, rob) -> bool:
     if "robustness" not in conv or "robustness" not in circ:
         return False
     verdict = robust_verdict(rob, conv["robustness"], circ["robustness"]) or ""
-    n = settled_draws(rob[conv["robustness"]], row["settling"])
-    return verdict.startswith("holds") and n is not None and n[0] == n[1]
+    return (verdict.startswith("holds")
+            and worst_settling(rob[conv["robustness"]]) <= row["settling"])
 
 
 def _settled(summary) -> list[str]:
@@ -278,6 +278,7 @@ def _settled(summary) -> list[str]:
              "nominal peaks, with the draws' 5-95 % range and latest settling).", "",
              "| settled by [s] | best circular | best convex noncircular | peak change | "
              "under the draws | designs drawn |", "|---|---|---|---|---|---|"]
+    held = []
     for row in rows:
         cells = []
         for side in (row["circular"], row["convex"]):
@@ -293,14 +294,13 @@ def _settled(summary) -> list[str]:
             rob = {"circular": row["circular"]["draws"], "convex": row["convex"]["draws"]}
             a, b = (("convex", "circular") if row["gain"] <= 0 else ("circular", "convex"))
             verdict = robust_verdict(rob, a, b) or "-"
+            if row["gain"] < 0 and verdict.startswith("holds"):
+                held.append(f"{row['settling']:g}")
             verdict = verdict.split(" (")[0].split(":")[0]
         lines.append(f"| {row['settling']:g} | {cells[0]} | {cells[1]} | {gain} | {verdict} | "
                      f"{row['drawn']} |")
     both = [r for r in rows if r["gain"] is not None]
     wins = [f"{r['settling']:g}" for r in both if r["gain"] < 0]
-    held = [f"{r['settling']:g}" for r in both if r["gain"] < 0 and (robust_verdict(
-        {"c": r["convex"]["draws"], "o": r["circular"]["draws"]}, "c", "o") or "").startswith(
-        "holds")]
     compared = ", ".join(f"{r['settling']:g}" for r in both)
     if not both:
         lines += ["", "- At none of these times do both kinds have a design settled by then in "

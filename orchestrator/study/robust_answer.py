@@ -39,8 +39,11 @@ def _pick(fronts, families, limit, draw, checked):
 
     Returns ``(family, record, summary)`` or None; ``checked`` collects the drawn keys.
     """
-    order = sorted(families, key=lambda f: objectives_of(best_at(fronts[f], limit))[0]
-                   if best_at(fronts[f], limit) is not None else math.inf)
+    def nominal_best(fam):
+        rec = best_at(fronts[fam], limit)
+        return math.inf if rec is None else objectives_of(rec)[0]
+
+    order = sorted(families, key=nominal_best)
     best = None
     for fam in order:
         cands = sorted((r for r in fronts[fam] if objectives_of(r)[1] <= limit),
