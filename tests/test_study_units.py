@@ -564,21 +564,27 @@ def test_the_draws_settled_by_the_compared_time_are_counted_per_design():
     assert "settles by then in every draw: none." in "\n".join(_answer(summary_))
 
 
-def _draws_of(spread, calls):
-    """A fake draw(): each design's draws settle up to ``spread[family]`` s after nominal."""
-    def draw(family, r):
-        calls.append((family, r["key"]))
-        t = r["terms"]["tip_settling_time"]
-        times = [t + spread[family] * k / 3 for k in range(4)]
-        if r["key"].endswith("x"):
-            times[1] = None  # an infeasible draw
-        p = r["terms"]["tip_peak"]
-        return {"draws": 4, "settling_times": times,
-                "tip_peak": {"mean": p, "p5": 0.95 * p, "p95": 1.05 * p}}
-    return draw
+def _draws_of(spread, calls, late=(), batch=2):
+    """Fake robustness draws: design ``r``'s draw k of 4 settles ``spread[family] * k / 3`` s
+    after its nominal time (10 s more in draw 3 for the keys in ``late``), with a peak
+    ``0.95 + 0.1 k / 3`` times its nominal one; draw 1 of a key ending in "x" is infeasible.
+    ``calls`` collects ``(family, key, draw)`` per draw run."""
+    from orchestrator.study.robustness import DesignDraws
+
+    def run(family, r, indices):
+        t, p = r["terms"]["tip_settling_time"], r["terms"]["tip_peak"]
+        out = []
+        for k in indices:
+            calls.append((family, r["key"], k))
+            t_k = t + spread[family] * k / 3 + (10.0 if k == 3 and r["key"] in late else 0.0)
+            out.append({"feasible": not (k == 1 and r["key"].endswith("x")),
+                        "terms": {"tip_peak": p * (0.95 + 0.1 * k / 3),
+                                  "tip_settling_time": t_k}})
+        return out
+    return DesignDraws(4, run, batch)
 
 
-def test_the_robust_answer_bisects_each_front_for_the_designs_settled_in_every_draw():
+def test_the_robust_answer_tries_each_front_for_the_designs_settled_in_every_draw():
     from orchestrator.study.robust_answer import robust_answer
 
     # a gear front whose draws settle up to 1 s late, a circular one up to 0.05 s late
@@ -588,22 +594,56 @@ def test_the_robust_answer_bisects_each_front_for_the_designs_settled_in_every_d
               "hyp": [rec("h0", 0.001, 2.0)]}  # not convex: never a pick
     kinds = {"conv": CONVEX, "shape": CIRCULAR, "reg": CIRCULAR, "hyp": "noncircular, not convex"}
     calls = []
-    draw = _draws_of({"conv": 1.0, "shape": 0.05, "reg": 0.0, "hyp": 0.0}, calls)
-    [row] = robust_answer(fronts, kinds, [4.0], draw)
+    draws = _draws_of({"conv": 1.0, "shape": 0.05, "reg": 0.0, "hyp": 0.0}, calls)
+    [row] = robust_answer(fronts, kinds, [4.0], draws)
     # nominal best at 4 s: g8 (settles 4.0) and c6; in every draw: g4 (3.0 + 1.0) and c5
     assert row["convex"]["key"] == "g4" and row["circular"]["key"] == "c5"
     assert row["circular"]["draws"]["settling_times"][-1] == pytest.approx(3.8)
+    assert row["circular"]["draws"]["draws"] == 4  # a pick's summary has every draw
     assert row["gain"] == pytest.approx(0.06 / 0.05 - 1)
-    # bisection: a handful of the 9 + 7 designs settled by 4 s, and never the other kinds'
-    # ("reg" is not drawn: its nominal best is above shaping's pick)
-    assert row["drawn"] == len(set(calls)) <= 2 * 5
-    assert {f for f, _ in calls} == {"conv", "shape"}
+    # tried in order of rising peak: g8 to g4 and c6, c5; never the other kinds' designs
+    # ("reg" is not tried: its nominal best is above shaping's pick)
+    assert row["drawn"] == len({k for _, k, _ in calls}) == 7
+    assert {f for f, _, _ in calls} == {"conv", "shape"}
+    # a failing design stops at its first late batch: fewer draws than 4 per design
+    assert row["draw_runs"] == len(calls) < 4 * 7
+    assert len([c for c in calls if c[1] == "g8"]) == 2
     # an infeasible draw makes a design fail; nothing settled in every draw: None
     fronts["conv"] = [rec("gx", 0.01, 2.0)]
-    [row] = robust_answer(fronts, kinds, [4.0], draw)
+    [row] = robust_answer(fronts, kinds, [4.0], draws)
     assert row["convex"] is None and row["gain"] is None and row["circular"]["key"] == "c5"
-    [row] = robust_answer(fronts, kinds, [1.0], draw)
-    assert row["circular"] is None and row["drawn"] == 0
+    [row] = robust_answer(fronts, kinds, [1.0], draws)
+    assert row["circular"] is None and row["drawn"] == 0 and row["draw_runs"] == 0
+
+
+def test_the_robust_answer_finds_the_pick_where_the_latest_draw_does_not_rise_along_the_front():
+    from orchestrator.study.robust_answer import robust_answer
+
+    # in order of rising peak: a0, a1 late; a2 settles in every draw; a3, a4 late; a5 settles
+    # (a bisection, which assumes the latest draw falls with the peak, would pick a5)
+    front = [rec(f"a{i}", 0.01 * (i + 1), 3.0) for i in range(6)]
+    draws = _draws_of({"conv": 0.1}, [], late={"a0", "a1", "a3", "a4"})
+    [row] = robust_answer({"conv": front}, {"conv": CONVEX}, [4.0], draws)
+    assert row["convex"]["key"] == "a2" and row["drawn"] == 3
+
+
+def test_design_draws_run_only_as_far_as_the_question_needs():
+    calls = []
+    draws = _draws_of({"conv": 1.0}, calls, batch=1)
+    r = rec("g", 0.05, 3.0)  # draws settle at 3, 3.33, 3.67, 4 s
+    assert not draws.settles("conv", r, 3.5)
+    assert [k for _, _, k in calls] == [0, 1, 2]  # stopped at the first late draw
+    # the draw that failed is tried first next time; draws already run are not run again
+    r2 = rec("h", 0.04, 3.0)
+    assert not draws.settles("conv", r2, 3.5)
+    assert [k for _, key, k in calls if key == "h"] == [2]
+    assert draws.settles("conv", r, 4.0)
+    assert [k for _, key, k in calls if key == "g"] == [0, 1, 2, 3]
+    assert not draws.settles("conv", r, 3.9)  # from the draws kept: nothing run
+    assert draws.runs == len(calls) == 5
+    s = draws.summary("conv", r2)  # the rest of h's draws
+    assert s["settling_times"] == pytest.approx([3.0, 10 / 3, 11 / 3, 4.0])
+    assert draws.runs == 8
 
 
 def test_the_report_states_the_answer_settled_in_every_draw():
@@ -613,15 +653,17 @@ def test_the_report_states_the_answer_settled_in_every_draw():
     gear = [rec(f"g{i}", 0.05 - 0.004 * i, 3.0 + 0.25 * i) for i in range(9)]
     circ = [rec(f"c{i}", 0.07 - 0.004 * i, 3.0 + 0.25 * i) for i in range(9)]
     fronts, kinds = {"conv": gear, "shape": circ}, {"conv": CONVEX, "shape": CIRCULAR}
-    draw = _draws_of({"conv": 0.9, "shape": 0.05}, [])
-    rows = robust_answer(fronts, kinds, [3.5, 4.0, 5.0], draw)
+    draws = _draws_of({"conv": 0.9, "shape": 0.05}, [])
+    rows = robust_answer(fronts, kinds, [3.5, 4.0, 5.0], draws)
     text = "\n".join(_settled({"robust_answer": rows}))
     assert "## Settled by then in every draw" in text
     # 3.5 s: no gear design settles by then in every draw (g0's latest draw: 3.9 s); the
-    # shaped command settled by 3.5 s nominally (c2) settles 0.05 s late in one: c1
-    assert "| 3.5 | shape 0.066 m (0.0627-0.0693 m, latest 3.3 s) | - | - | - | 5 |" in text
-    assert ("| 4 | shape 0.058 m (0.0551-0.0609 m, latest 3.8 s) | conv 0.05 m (0.0475-0.0525 "
-            "m, latest 3.9 s) | -14 % | holds |") in text
+    # shaped command settled by 3.5 s nominally (c2) settles 0.05 s late in one: c1. Tried:
+    # c2, c1, g2, g1, g0; draws run: a batch of 2 for c2, g2 and g1, all 4 of c1 and of g0
+    # (whose third draw is the first late one)
+    assert "| 3.5 | shape 0.066 m (0.06303-0.06897 m, latest 3.3 s) | - | - | - | 5 | 14 |" in text
+    assert ("| 4 | shape 0.058 m (0.05539-0.06061 m, latest 3.8 s) | conv 0.05 m (0.04775-"
+            "0.05225 m, latest 3.9 s) | -14 % | holds | 7 | 14 |") in text
     assert ("- Settled by then in every draw, a convex noncircular gear has the smaller "
             "nominal peak at: 4, 5 s (of 4, 5 s); its peak range stays below the circular "
             "one's at: 4, 5 s.") in text

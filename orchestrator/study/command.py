@@ -378,15 +378,16 @@ def _settled_in_every_draw(spec, fronts, kinds, client, log, draws, out, stop, p
     """The answer between designs settled by each time in every draw (see robust_answer)."""
     from tqdm import tqdm
 
-    draw = design_draws(spec, {f.name: f for f in spec.families}, client, log, draws,
-                        out / "knees", should_stop=stop)
+    tried = design_draws(spec, {f.name: f for f in spec.families}, client, log, draws,
+                         out / "knees", should_stop=stop)
     limits = list(spec.comparison)
     bar = tqdm(total=len(limits), desc="settled in every draw", unit="time",
                disable=not progress)
     rows = []
     try:
         for lim in limits:
-            rows += robust_answer(fronts, kinds, [lim], draw)
+            rows += robust_answer(fronts, kinds, [lim], tried)
+            bar.set_postfix(designs=rows[-1]["drawn"], draws=tried.runs)
             bar.update(1)
     finally:
         bar.close()

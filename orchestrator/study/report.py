@@ -274,10 +274,14 @@ def _settled(summary) -> list[str]:
     lines = ["## Settled by then in every draw", "",
              "The same comparison between the designs an engineer could promise for the time: "
              "each kind's front design of smallest nominal peak whose every robustness draw is "
-             "feasible and has settled by then (found by bisection along each front; "
-             "nominal peaks, with the draws' 5-95 % range and latest settling).", "",
+             "feasible and has settled by then (each front's designs tried in order of "
+             "rising peak, a design's draws stopped at the first that settles late; nominal "
+             "peaks, with the draws' 5-95 % range and latest settling). \"Designs tried\" "
+             "counts the designs whose draws were asked for at that time, \"draws run\" the "
+             "simulations that time added (a design's draws serve every later time).", "",
              "| settled by [s] | best circular | best convex noncircular | peak change | "
-             "under the draws | designs drawn |", "|---|---|---|---|---|---|"]
+             "under the draws | designs tried | draws run |",
+             "|---|---|---|---|---|---|---|"]
     held = []
     for row in rows:
         cells = []
@@ -298,7 +302,7 @@ def _settled(summary) -> list[str]:
                 held.append(f"{row['settling']:g}")
             verdict = verdict.split(" (")[0].split(":")[0]
         lines.append(f"| {row['settling']:g} | {cells[0]} | {cells[1]} | {gain} | {verdict} | "
-                     f"{row['drawn']} |")
+                     f"{row['drawn']} | {row.get('draw_runs', '-')} |")
     both = [r for r in rows if r["gain"] is not None]
     wins = [f"{r['settling']:g}" for r in both if r["gain"] < 0]
     compared = ", ".join(f"{r['settling']:g}" for r in both)

@@ -8,12 +8,16 @@ milliseconds), so a nominal win at t can be a design that an engineer could not 
 t. Here each kind's pick at t is instead the front design of smallest nominal peak whose every
 draw is feasible and settled by t.
 
-Finding it: along one family's front the designs settled by t, in order of falling peak, settle
-later and later, and so (it is assumed) do their draws; so the last design whose draws all
-settle by t is found by bisection, with the draws of about log2(n) + 1 designs. The draws are
-the robustness draws (the same seeded plants for every design, the accurate master), cached
-by design, so a design drawn for one time serves the others. A family whose nominal best at t
-is no better than the pick found so far for its kind is not drawn at all.
+Finding it: each family's front designs settled by t (nominally) are tried in order of rising
+peak, and the first whose draws all settle by t is the family's pick; a design's draws stop at
+the first that settles late (:class:`orchestrator.study.robustness.DesignDraws`), so a design
+that fails costs a batch of draws, not all of them. Families are tried in order of their
+nominal best, and a family tries only designs below the pick found so far for its kind. This
+is exact on the front. (It replaces a bisection along the front, which assumed that the
+draws' latest settling rises with the nominal settling; the 2 % settling time jumps between
+neighbouring front designs, and the bisection missed picks: docs/study.md.)
+The draws are the robustness draws (the same seeded plants for every design, the accurate
+master), kept per design, so a design tried for one time serves the others.
 """
 
 from __future__ import annotations
@@ -34,46 +38,30 @@ def worst_settling(summary: dict) -> float:
     return max(times)
 
 
-def _pick(fronts, families, limit, draw, checked):
+def _pick(fronts, families, limit, draws, checked):
     """The design of ``families`` with the smallest nominal peak settled by ``limit`` in every draw.
 
-    Returns ``(family, record, summary)`` or None; ``checked`` collects the drawn keys.
+    Returns ``(family, record, summary)`` or None; ``checked`` collects the tried keys.
     """
     def nominal_best(fam):
         rec = best_at(fronts[fam], limit)
         return math.inf if rec is None else objectives_of(rec)[0]
 
-    order = sorted(families, key=nominal_best)
     best = None
-    for fam in order:
+    for fam in sorted(families, key=nominal_best):
         cands = sorted((r for r in fronts[fam] if objectives_of(r)[1] <= limit),
                        key=lambda r: objectives_of(r)[0])
         if best is not None:
             cands = [r for r in cands if objectives_of(r)[0] < objectives_of(best[1])[0]]
-        if not cands:
-            continue
-
-        def settles(rec, fam=fam):
+        for rec in cands:
             checked.add(rec["key"])
-            return worst_settling(draw(fam, rec)) <= limit
-
-        # cands[0] has the smallest peak (and settles latest): the pick when it settles
-        lo, hi = 0, len(cands)  # cands[lo] fails; cands[hi] passes (hi == len: none does)
-        if settles(cands[0]):
-            hi = 0
-        else:
-            while hi - lo > 1:
-                mid = (lo + hi) // 2
-                if settles(cands[mid]):
-                    hi = mid
-                else:
-                    lo = mid
-        if hi < len(cands):
-            best = (fam, cands[hi], draw(fam, cands[hi]))
+            if draws.settles(fam, rec, limit):
+                best = (fam, rec, draws.summary(fam, rec))
+                break
     return best
 
 
-def robust_answer(fronts: dict, kinds: dict, limits, draw) -> list[dict]:
+def robust_answer(fronts: dict, kinds: dict, limits, draws) -> list[dict]:
     """Per settling time: the best circular and convex designs settled by then in every draw.
 
     Parameters
@@ -84,10 +72,10 @@ def robust_answer(fronts: dict, kinds: dict, limits, draw) -> list[dict]:
         Family -> its kind (:data:`~orchestrator.study.answer.CIRCULAR`, ...).
     limits : sequence of float
         Settling times [s].
-    draw : callable
-        ``draw(family, record)`` -> the design's robustness summary
-        (:func:`orchestrator.study.robustness.summary`); called once per design (it should
-        cache: the bisection asks again for the design it picks).
+    draws : DesignDraws
+        ``draws.settles(family, record, limit)``: whether the design is feasible and settled
+        by ``limit`` in every draw; ``draws.summary(family, record)``: the design's
+        robustness summary (:func:`orchestrator.study.robustness.summary`).
 
     Returns
     -------
@@ -95,20 +83,21 @@ def robust_answer(fronts: dict, kinds: dict, limits, draw) -> list[dict]:
         ``settling``; ``circular`` and ``convex``, each None or a dict with ``family``,
         ``key``, ``tip_peak`` (nominal) and ``draws`` (the summary); ``gain`` (the convex
         design's nominal peak relative to the circular one's, minus 1); ``drawn``: how many
-        designs the bisection drew for this time.
+        designs were tried for this time; ``draw_runs``: the draws this time ran (a design's
+        draws run for an earlier time are not run again).
     """
     out = []
     for lim in limits:
-        row, checked = {"settling": float(lim)}, set()
+        row, checked, runs = {"settling": float(lim)}, set(), draws.runs
         for kind, field in ((CIRCULAR, "circular"), (CONVEX, "convex")):
             fams = [f for f in fronts if kinds.get(f) == kind]
-            got = _pick(fronts, fams, lim, draw, checked)
+            got = _pick(fronts, fams, lim, draws, checked)
             row[field] = None if got is None else {
                 "family": got[0], "key": got[1]["key"], "tip_peak": objectives_of(got[1])[0],
                 "draws": got[2]}
         circ, conv = row["circular"], row["convex"]
         row["gain"] = (None if circ is None or conv is None
                        else conv["tip_peak"] / circ["tip_peak"] - 1.0)
-        row["drawn"] = len(checked)
+        row["drawn"], row["draw_runs"] = len(checked), draws.runs - runs
         out.append(row)
     return out

@@ -25,7 +25,8 @@ from .fronts import save_axes
 from .search import objectives_of
 from .section import accurate_evaluation, study_objective
 
-__all__ = ["robustness_problem", "run_robustness", "summary", "design_draws", "plot_robustness"]
+__all__ = ["robustness_problem", "run_robustness", "summary", "DesignDraws", "design_draws",
+           "plot_robustness"]
 
 
 def robustness_problem(spec, family, knee_raw: dict):
@@ -79,6 +80,12 @@ def robustness_problem(spec, family, knee_raw: dict):
                                          resolve_fmu=spec.resolve_fmu))
 
 
+def _draw_points(spec, problem, draws: int) -> np.ndarray:
+    """The ``draws`` seeded points (unit cube) of ``problem``: the same for every design."""
+    rng = np.random.default_rng(int(spec.robustness["seed"]))
+    return rng.uniform(0.0, 1.0, size=(draws, len(problem.variables)))
+
+
 def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool = True,
                    should_stop=None) -> dict:
     """Simulate every subject design under ``draws`` seeded draws.
@@ -102,8 +109,7 @@ def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool
     out = {}
     for name, (family, raw) in subjects.items():
         problem = robustness_problem(spec, family, raw)
-        rng = np.random.default_rng(int(spec.robustness["seed"]))
-        points = rng.uniform(0.0, 1.0, size=(draws, len(problem.variables)))
+        points = _draw_points(spec, problem, draws)
         ev = Evaluator(problem, client, log, should_stop=should_stop)
         ev.progress = (tqdm(total=draws, desc=f"robustness {name}", unit="eval")
                        if progress else None)
@@ -139,12 +145,77 @@ def summary(records) -> dict:
     return res
 
 
-def design_draws(spec, families: dict, client, log, draws: int, out, should_stop=None):
-    """A cached ``draw(family, record)`` -> the summary of a front design's draws.
+def _late(rec: dict, limit: float) -> bool:
+    """Whether a draw's record is infeasible (or failed) or settles after ``limit`` [s]."""
+    return not (rec.get("feasible") and rec.get("terms")) or objectives_of(rec)[1] > limit
 
-    For :func:`orchestrator.study.robust_answer.robust_answer`: the design's knee scenario
-    (:func:`orchestrator.study.knees.knee_scenario`, not written) under the robustness draws,
-    each design simulated once however often it is asked for.
+
+class DesignDraws:
+    """The robustness draws of front designs, run only as far as a question needs.
+
+    For :func:`orchestrator.study.robust_answer.robust_answer`. :meth:`settles` asks whether a
+    design settles by a time in every draw and stops at the first draw that does not: a
+    design that fails costs one batch of draws, usually. The draws are tried in the order of
+    how often each was the first to fail so far (ties in draw order), so the plant that
+    breaks designs is tried first; which draws a question runs changes its cost, never its
+    answer. Every draw's record is kept, so a design asked again (for another time) runs only
+    the draws it has not run yet.
+
+    Parameters
+    ----------
+    draws : int
+        Draws per design.
+    run : callable
+        ``run(family, record, indices)`` -> the records of those draws of the design.
+    batch : int
+        Draws run together (one per Dask worker).
+    """
+
+    def __init__(self, draws: int, run, batch: int = 1):
+        self.draws, self._run, self.batch = int(draws), run, max(1, int(batch))
+        self._records: dict[str, dict[int, dict]] = {}
+        self._first_late = [0] * self.draws
+        self.runs = 0
+        """Draws run so far (each draw of each design once)."""
+
+    def _fill(self, family, rec, indices) -> dict:
+        got = self._records.setdefault(rec["key"], {})
+        todo = [i for i in indices if i not in got]
+        if todo:
+            got.update(zip(todo, self._run(family, rec, todo), strict=True))
+            self.runs += len(todo)
+        return got
+
+    def settles(self, family: str, rec: dict, limit: float) -> bool:
+        """Whether ``rec`` of ``family`` is feasible and settled by ``limit`` in every draw."""
+        got = self._records.setdefault(rec["key"], {})
+        if any(_late(r, limit) for r in got.values()):
+            return False
+        order = sorted((i for i in range(self.draws) if i not in got),
+                       key=lambda i: -self._first_late[i])
+        for start in range(0, len(order), self.batch):
+            chunk = order[start:start + self.batch]
+            got = self._fill(family, rec, chunk)
+            late = [i for i in chunk if _late(got[i], limit)]
+            if late:
+                for i in late:
+                    self._first_late[i] += 1
+                return False
+        return True
+
+    def summary(self, family: str, rec: dict) -> dict:
+        """:func:`summary` of all the design's draws (running those not run yet)."""
+        got = self._fill(family, rec, range(self.draws))
+        return summary([got[i] for i in range(self.draws)])
+
+
+def design_draws(spec, families: dict, client, log, draws: int, out,
+                 should_stop=None) -> DesignDraws:
+    """The :class:`DesignDraws` of a study's front designs (accurate master, seeded draws).
+
+    A design's draws are those of its knee scenario
+    (:func:`orchestrator.study.knees.knee_scenario`, not written): the same plants, master
+    and evaluation path as the robustness table, so a design drawn there is in the log.
 
     Parameters
     ----------
@@ -155,19 +226,19 @@ def design_draws(spec, families: dict, client, log, draws: int, out, should_stop
     """
     from .knees import knee_scenario
 
-    cache = {}
+    evaluators = {}
 
-    def draw(family: str, rec: dict) -> dict:
-        if rec["key"] not in cache:
+    def run(family: str, rec: dict, indices) -> list[dict]:
+        if rec["key"] not in evaluators:
             fam = families[family]
-            name = f"{family}@{rec['key'][:12]}"
-            raw = knee_scenario(spec, fam, rec, out)
-            cache[rec["key"]] = summary(run_robustness(
-                spec, {name: (fam, raw)}, client, log, draws, progress=False,
-                should_stop=should_stop)[name])
-        return cache[rec["key"]]
+            problem = robustness_problem(spec, fam, knee_scenario(spec, fam, rec, out))
+            evaluators[rec["key"]] = (Evaluator(problem, client, log, should_stop=should_stop),
+                                      _draw_points(spec, problem, draws))
+        ev, points = evaluators[rec["key"]]
+        return ev.records([points[i] for i in indices])
 
-    return draw
+    batch = 1 if client is None else max(1, sum(client.nthreads().values()))
+    return DesignDraws(draws, run, batch)
 
 
 def plot_robustness(results: dict, knees: dict, path) -> None:
