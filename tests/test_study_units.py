@@ -512,7 +512,7 @@ def test_knees_carry_the_accurate_coupling(spec, tmp_path):
 
 
 def test_robust_verdict_needs_the_draw_ranges_apart():
-    from orchestrator.study.answer import robust_verdict
+    from orchestrator.study.answer import peak_order, robust_verdict
 
     def summary(p5, p95):
         return {"tip_peak": {"mean": (p5 + p95) / 2, "p5": p5, "p95": p95}}
@@ -522,6 +522,8 @@ def test_robust_verdict_needs_the_draw_ranges_apart():
     assert robust_verdict(rob, "b", "a").startswith("reversed")
     assert robust_verdict(rob, "a", "c").startswith("does not hold")
     assert robust_verdict(rob, "a", "missing") is None
+    assert [peak_order(rob, *p) for p in (("a", "b"), ("b", "a"), ("a", "c"), ("a", "x"))] == [
+        "holds", "reversed", "overlap", None]
 
 
 def test_the_draws_settled_by_the_compared_time_are_counted_per_design():

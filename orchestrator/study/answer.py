@@ -18,7 +18,7 @@ from .search import objectives_of
 
 __all__ = ["CIRCULAR", "CONVEX", "NONCIRCULAR", "family_kind", "best_at", "equal_settling",
            "answer", "nesting", "NESTING_TOLERANCE", "at_bounds", "BOUND_FRACTION", "moved",
-           "robust_verdict", "settled_draws"]
+           "peak_order", "ORDER_WORDS", "robust_verdict", "settled_draws"]
 
 CIRCULAR, CONVEX, NONCIRCULAR = "circular", "noncircular, convex", "noncircular, not convex"
 """The kinds of family: circular gears; noncircular and manufacturable; noncircular only."""
@@ -196,8 +196,15 @@ def moved(pairs) -> dict:
             "tip_settling_time": max(ds) if ds else math.nan, "changed_feasibility": flips}
 
 
-def robust_verdict(robustness: dict, a: str, b: str) -> str | None:
-    """Whether knee ``a``'s smaller peak than knee ``b``'s holds in every 5-95 % draw range."""
+def peak_order(robustness: dict, a: str, b: str) -> str | None:
+    """How knee ``a``'s peak compares with knee ``b``'s over their 5-95 % draw ranges.
+
+    Returns
+    -------
+    str or None
+        ``"holds"`` (``a``'s 95th percentile below ``b``'s 5th), ``"reversed"`` (the other
+        way round), ``"overlap"``; None when either has no finite range.
+    """
     ra, rb = robustness.get(a), robustness.get(b)
     if not ra or not rb:
         return None
@@ -205,10 +212,26 @@ def robust_verdict(robustness: dict, a: str, b: str) -> str | None:
     if not all(math.isfinite(x) for x in (pa["p95"], pb["p5"], pa["p5"], pb["p95"])):
         return None
     if pa["p95"] < pb["p5"]:
+        return "holds"
+    return "reversed" if pb["p95"] < pa["p5"] else "overlap"
+
+
+ORDER_WORDS = {"holds": "holds", "reversed": "reversed",
+               "overlap": "does not hold for every draw"}
+"""The first words of :func:`robust_verdict` for each :func:`peak_order`."""
+
+
+def robust_verdict(robustness: dict, a: str, b: str) -> str | None:
+    """Whether knee ``a``'s smaller peak than knee ``b``'s holds in every 5-95 % draw range."""
+    order = peak_order(robustness, a, b)
+    if order is None:
+        return None
+    pa, pb = robustness[a]["tip_peak"], robustness[b]["tip_peak"]
+    if order == "holds":
         return (f"holds: {a}'s knee peak stays below {b}'s in the draws "
                 f"({pa['p95']:.4g} m at its 95th percentile against {pb['p5']:.4g} m at "
                 f"{b}'s 5th)")
-    if pb["p95"] < pa["p5"]:
+    if order == "reversed":
         return f"reversed: {b}'s knee peak stays below {a}'s in the draws"
     return (f"does not hold for every draw: the 5-95 % peak ranges of {a} "
             f"({pa['p5']:.4g}-{pa['p95']:.4g} m) and {b} ({pb['p5']:.4g}-{pb['p95']:.4g} m) "

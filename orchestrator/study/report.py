@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import math
 
-from .answer import CIRCULAR, CONVEX, at_bounds, moved, robust_verdict, settled_draws
+from .answer import (
+    CIRCULAR,
+    CONVEX,
+    ORDER_WORDS,
+    at_bounds,
+    moved,
+    peak_order,
+    robust_verdict,
+    settled_draws,
+)
 from .fronts import COLUMNS
 from .robust_answer import worst_settling
 
@@ -261,8 +270,7 @@ def _firm(row, rob) -> bool:
     conv, circ = row["convex"], row["circular"]
     if "robustness" not in conv or "robustness" not in circ:
         return False
-    verdict = robust_verdict(rob, conv["robustness"], circ["robustness"]) or ""
-    return (verdict.startswith("holds")
+    return (peak_order(rob, conv["robustness"], circ["robustness"]) == "holds"
             and worst_settling(rob[conv["robustness"]]) <= row["settling"])
 
 
@@ -297,10 +305,10 @@ def _settled(summary) -> list[str]:
         if row["circular"] is not None and row["convex"] is not None:
             rob = {"circular": row["circular"]["draws"], "convex": row["convex"]["draws"]}
             a, b = (("convex", "circular") if row["gain"] <= 0 else ("circular", "convex"))
-            verdict = robust_verdict(rob, a, b) or "-"
-            if row["gain"] < 0 and verdict.startswith("holds"):
+            order = peak_order(rob, a, b)
+            if row["gain"] < 0 and order == "holds":
                 held.append(f"{row['settling']:g}")
-            verdict = verdict.split(" (")[0].split(":")[0]
+            verdict = ORDER_WORDS.get(order, "-")
         lines.append(f"| {row['settling']:g} | {cells[0]} | {cells[1]} | {gain} | {verdict} | "
                      f"{row['drawn']} | {row.get('draw_runs', '-')} |")
     both = [r for r in rows if r["gain"] is not None]
