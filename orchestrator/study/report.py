@@ -286,7 +286,8 @@ def _settled(summary) -> list[str]:
              "rising peak, a design's draws stopped at the first that settles late; nominal "
              "peaks, with the draws' 5-95 % range and latest settling). \"Designs tried\" "
              "counts the designs whose draws were asked for at that time, \"draws run\" the "
-             "simulations that time added (a design's draws serve every later time).", "",
+             "draws it asked for that no earlier time had (simulated, or read from the log "
+             "when an earlier run had them).", "",
              "| settled by [s] | best circular | best convex noncircular | peak change | "
              "under the draws | designs tried | draws run |",
              "|---|---|---|---|---|---|---|"]

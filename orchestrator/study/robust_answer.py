@@ -83,8 +83,8 @@ def robust_answer(fronts: dict, kinds: dict, limits, draws) -> list[dict]:
         ``settling``; ``circular`` and ``convex``, each None or a dict with ``family``,
         ``key``, ``tip_peak`` (nominal) and ``draws`` (the summary); ``gain`` (the convex
         design's nominal peak relative to the circular one's, minus 1); ``drawn``: how many
-        designs were tried for this time; ``draw_runs``: the draws this time ran (a design's
-        draws run for an earlier time are not run again).
+        designs were tried for this time; ``draw_runs``: the draws this time asked for that no
+        earlier one had (simulated, or read from the evaluation log).
     """
     out = []
     for lim in limits:

@@ -176,7 +176,8 @@ class DesignDraws:
         self._records: dict[str, dict[int, dict]] = {}
         self._first_late = [0] * self.draws
         self.runs = 0
-        """Draws run so far (each draw of each design once)."""
+        """Draws asked of ``run`` so far (each draw of each design once; ``run`` may read
+        them from the evaluation log)."""
 
     def _fill(self, family, rec, indices) -> dict:
         got = self._records.setdefault(rec["key"], {})
