@@ -218,7 +218,7 @@ def peak_order(robustness: dict, a: str, b: str) -> str | None:
 
 ORDER_WORDS = {"holds": "holds", "reversed": "reversed",
                "overlap": "does not hold for every draw"}
-"""The first words of :func:`robust_verdict` for each :func:`peak_order`."""
+"""The first words of :func:`robust_verdict` (before its colon) for each :func:`peak_order`."""
 
 
 def robust_verdict(robustness: dict, a: str, b: str) -> str | None:
@@ -228,14 +228,14 @@ def robust_verdict(robustness: dict, a: str, b: str) -> str | None:
         return None
     pa, pb = robustness[a]["tip_peak"], robustness[b]["tip_peak"]
     if order == "holds":
-        return (f"holds: {a}'s knee peak stays below {b}'s in the draws "
-                f"({pa['p95']:.4g} m at its 95th percentile against {pb['p5']:.4g} m at "
-                f"{b}'s 5th)")
-    if order == "reversed":
-        return f"reversed: {b}'s knee peak stays below {a}'s in the draws"
-    return (f"does not hold for every draw: the 5-95 % peak ranges of {a} "
-            f"({pa['p5']:.4g}-{pa['p95']:.4g} m) and {b} ({pb['p5']:.4g}-{pb['p95']:.4g} m) "
-            f"overlap")
+        why = (f"{a}'s knee peak stays below {b}'s in the draws ({pa['p95']:.4g} m at its 95th "
+               f"percentile against {pb['p5']:.4g} m at {b}'s 5th)")
+    elif order == "reversed":
+        why = f"{b}'s knee peak stays below {a}'s in the draws"
+    else:
+        why = (f"the 5-95 % peak ranges of {a} ({pa['p5']:.4g}-{pa['p95']:.4g} m) and {b} "
+               f"({pb['p5']:.4g}-{pb['p95']:.4g} m) overlap")
+    return f"{ORDER_WORDS[order]}: {why}"
 
 
 def settled_draws(entry: dict, limit: float) -> tuple[int, int] | None:

@@ -121,6 +121,11 @@ def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool
     return out
 
 
+def _draw_settling(rec: dict) -> float | None:
+    """A draw's tip settling time [s]; None for a draw that is infeasible (or failed)."""
+    return float(objectives_of(rec)[1]) if rec.get("feasible") and rec.get("terms") else None
+
+
 def summary(records) -> dict:
     """Mean and 5-95 % range of the tip peak and tip settling time, and the feasible count.
 
@@ -132,9 +137,7 @@ def summary(records) -> dict:
     F = F[np.all(F < 1e5, axis=1)] if F.size else F
     res = {"draws": len(records), "simulated": int(len(F)),
            "feasible": sum(bool(r.get("feasible")) for r in records),
-           "settling_times": [float(objectives_of(r)[1])
-                              if r.get("feasible") and r.get("terms") else None
-                              for r in records]}
+           "settling_times": [_draw_settling(r) for r in records]}
     for j, name in enumerate(("tip_peak", "tip_settling_time")):
         if len(F):
             col = F[:, j]
@@ -147,7 +150,8 @@ def summary(records) -> dict:
 
 def _late(rec: dict, limit: float) -> bool:
     """Whether a draw's record is infeasible (or failed) or settles after ``limit`` [s]."""
-    return not (rec.get("feasible") and rec.get("terms")) or objectives_of(rec)[1] > limit
+    t = _draw_settling(rec)
+    return t is None or t > limit
 
 
 class DesignDraws:
