@@ -1081,3 +1081,15 @@ def test_a_two_joint_knee_writes_both_gears_and_the_smaller_margin(tmp_path):
     for d in ("drive1", "drive2"):
         assert (tmp_path / f"hyperbolic_gear_{d}" / "driver.dxf").is_file()
     assert written["gear"] == written["gears"]["drive1"]
+
+
+def test_a_robustness_parameter_that_names_no_real_parameter_is_refused_before_the_search():
+    """A typo in ``robustness.parameters`` is reported when the study is read, not after the
+    whole search, when the draws would first need it."""
+    raw = json.loads(SHIPPED.read_text())
+    raw["study"]["robustness"]["parameters"] = ["beam.EI", "beam.nonexistent", "nobeam.rho"]
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, SHIPPED))
+    paths = [p.path for p in info.value.problems]
+    assert paths == ["$.study.robustness.parameters[1]", "$.study.robustness.parameters[2]"]
+    assert "'beam.nonexistent'" in info.value.problems[0].message

@@ -19,11 +19,11 @@ import numpy as np
 from ..cosim.comparison import component_for
 from ..design.optimizer import Evaluator
 from ..design.problem import design_problem
-from ..errors import Problem, ScenarioError
+from ..errors import ScenarioError
 from ..scenario import parse_scenario
 from .fronts import save_axes
 from .search import objectives_of
-from .section import accurate_evaluation, study_objective
+from .section import accurate_evaluation, robustness_values, study_objective
 
 __all__ = ["robustness_problem", "run_robustness", "summary", "DesignDraws", "design_draws",
            "plot_robustness"]
@@ -42,21 +42,8 @@ def robustness_problem(spec, family, knee_raw: dict):
     rob = spec.robustness
     raw = copy.deepcopy(knee_raw)
     nominal_sc = parse_scenario(raw, spec.scenario.source, resolve_fmu=spec.resolve_fmu)
-    values, problems = {}, []
-    for i, ref in enumerate(rob["parameters"]):
-        inst, _, var = ref.partition(".")
-        try:
-            comp = component_for(nominal_sc, inst)
-            value = comp.values[var]
-            if comp.port(var).causality != "parameter" or comp.port(var).type != "Real":
-                raise KeyError(var)
-        except (KeyError, ValueError, TypeError):
-            problems.append(Problem(f"$.study.robustness.parameters[{i}]",
-                                    f"expected \"instance.variable\", a Real parameter of an "
-                                    f"instance of the study's scenario, but found {ref!r}"))
-            continue
-        if value != 0:
-            values[ref] = float(value)
+    found, problems = robustness_values(nominal_sc, rob["parameters"])
+    values = {ref: v for ref, v in found.items() if v != 0}
     if problems:
         raise ScenarioError(spec.scenario.source, problems)
     for inst_name, inst in nominal_sc.instances.items():

@@ -434,6 +434,35 @@ def _reference(study: dict, families, problems: list) -> tuple:
     return min(bounds), float(horizon)
 
 
+def robustness_values(scenario: Scenario, refs) -> tuple[dict, list]:
+    """The values of the robustness parameters ``refs`` ("instance.variable") in ``scenario``.
+
+    Returns
+    -------
+    tuple
+        ``(values, problems)``: reference -> value of each Real parameter named, and a
+        :class:`~orchestrator.errors.Problem` at ``$.study.robustness.parameters[i]`` for each
+        reference that names none.
+    """
+    from ..cosim.comparison import component_for
+
+    values, problems = {}, []
+    for i, ref in enumerate(refs):
+        inst, _, var = str(ref).partition(".")
+        try:
+            comp = component_for(scenario, inst)
+            value = comp.values[var]
+            if comp.port(var).causality != "parameter" or comp.port(var).type != "Real":
+                raise KeyError(var)
+        except (KeyError, ValueError, TypeError):
+            problems.append(Problem(f"$.study.robustness.parameters[{i}]",
+                                    f"expected \"instance.variable\", a Real parameter of an "
+                                    f"instance of the study's scenario, but found {ref!r}"))
+            continue
+        values[ref] = float(value)
+    return values, problems
+
+
 def study_spec(scenario: Scenario) -> StudySpec:
     """Check the scenario's ``study`` section against the FMUs and resolve every family.
 
@@ -467,6 +496,8 @@ def study_spec(scenario: Scenario) -> StudySpec:
             families.append(Family(name, fam, problem, monotone, accurate))
     families = _with_contains(families, list(study["families"]), problems)
     reference = _reference(study, families, problems)
+    problems += robustness_values(scenario, study.get("robustness", {}).get(
+        "parameters", ROBUSTNESS_DEFAULTS["parameters"]))[1]
     if problems:
         raise ScenarioError(scenario.source, list(dict.fromkeys(problems)))
     search = dict(SEARCH_DEFAULTS, **study.get("search", {}))
