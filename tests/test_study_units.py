@@ -1093,3 +1093,96 @@ def test_a_robustness_parameter_that_names_no_real_parameter_is_refused_before_t
     paths = [p.path for p in info.value.problems]
     assert paths == ["$.study.robustness.parameters[1]", "$.study.robustness.parameters[2]"]
     assert "'beam.nonexistent'" in info.value.problems[0].message
+
+
+# -- a family searched for robust settling -------------------------------------------------------
+
+class _FakeDraws:
+    """Two draws per design: a fast design (a > 0.7) settles 2 s later in a draw, one with
+    b > 0.5 is infeasible in a draw (the fake evaluator's nominal plant knows neither)."""
+
+    def __init__(self):
+        self.asked = []
+
+    def __call__(self, records, progress=None):
+        from orchestrator.study.robust_search import ROBUST
+
+        out = []
+        for r in records:
+            a, b = (float(v) for v in r["key"].split(","))
+            nominal = r["terms"]["tip_settling_time"]
+            if r["feasible"]:
+                self.asked.append(r["key"])
+                told = {"draws": 2, "infeasible": int(b > 0.5),
+                        "settling": nominal + (2.0 if a > 0.7 else 0.1)}
+            else:
+                told = {"draws": 0, "infeasible": 0, "settling": None}
+            out.append({**r, ROBUST: told})
+        return out
+
+
+def test_a_robust_search_is_told_the_latest_settling_over_its_draws():
+    from orchestrator.study.robust_search import ROBUST, judged_front, told_view
+
+    family = _Family(problem=_Problem())
+    search = {"population": 8, "generations": 6, "seed": 1,
+              "convergence": {"tolerance": 1e-9, "window": 10}}
+    draws = _FakeDraws()
+    run = run_family(family, _FakeEvaluator(), search, (0.1, 8.0), progress=False, draws=draws)
+    nominal = run_family(family, _FakeEvaluator(), search, (0.1, 8.0), progress=False)
+    # every nominally feasible design was drawn, once per time it was asked for
+    assert sorted(draws.asked) == sorted(r["key"] for r in run.records if r["feasible"])
+    assert all(ROBUST in r for r in run.records)
+    # the hypervolume is of the front as told: latest settling, a design infeasible in a
+    # draw off it
+    told = [told_view(r) for r in run.records]
+    assert run.history[-1]["hypervolume"] == pytest.approx(
+        hypervolume(feasible_front(told), (0.1, 8.0)))
+    assert feasible_front(run.records).tolist() == feasible_front(told).tolist()
+    judged = judged_front(run.records)
+    assert judged and all(r["robust"]["infeasible"] == 0 for r in judged)
+    assert all(r["terms"] == next(o for o in run.records if o["key"] == r["key"])["terms"]
+               for r in judged)  # the nominal records, not the told views
+    # NSGA-II chose from the told values: after the first generation it asks for other
+    # designs than the nominal search does
+    assert [r["key"] for r in run.records[:8]] == [r["key"] for r in nominal.records[:8]]
+    assert [r["key"] for r in run.records[8:16]] != [r["key"] for r in nominal.records[8:16]]
+    # the told constraint: minus the share of infeasible draws
+    bad = next(r for r in run.records if r["robust"]["infeasible"])
+    assert told_view(bad)["constraints"]["robust_draws_feasible"] == -0.5
+    assert not told_view(bad)["feasible"] and bad["feasible"]
+
+
+def test_judged_front_keeps_the_designs_a_nominal_front_drops():
+    from orchestrator.study.robust_search import judged_front
+
+    a = {**rec("a", 0.02, 3.0), "robust": {"draws": 4, "infeasible": 0, "settling": 5.0}}
+    b = {**rec("b", 0.025, 3.2), "robust": {"draws": 4, "infeasible": 0, "settling": 3.3}}
+    c = {**rec("c", 0.01, 2.0), "robust": {"draws": 4, "infeasible": 1, "settling": 2.1}}
+    assert [r["key"] for r in front([a, b, c])] == ["c"]  # nominally c dominates both
+    assert [r["key"] for r in judged_front([a, b, c])] == ["b", "a"]
+    assert judged_front([a, b, c])[0]["terms"]["tip_settling_time"] == 3.2
+    assert [r["key"] for r in judged_front([rec("x", 0.1, 3.0), rec("y", 0.2, 2.0)])] == \
+        ["y", "x"]  # a nominal search's front is front()
+
+
+def test_robust_settling_takes_its_own_seed():
+    raw = json.loads(SHIPPED.read_text())
+    fams = raw["study"]["families"]
+    fams["hyperbolic_convex"]["robust_settling"] = {"draws": 3}
+    fams["regulator"]["robust_settling"] = {"draws": 2, "seed": 7}
+    spec = study_spec(parse_scenario(raw, SHIPPED))
+    by = {f.name: f for f in spec.families}
+    assert by["hyperbolic_convex"].robust == {"draws": 3, "seed": spec.robustness["seed"] + 1}
+    assert by["regulator"].robust == {"draws": 2, "seed": 7}
+    assert by["shaping"].robust is None
+    fams["regulator"]["robust_settling"]["seed"] = spec.robustness["seed"]
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, SHIPPED))
+    [p] = info.value.problems
+    assert p.path == "$.study.families.regulator.robust_settling.seed"
+    assert "out of sample" in p.message or "other than study.robustness.seed" in p.message
+    fams["regulator"]["robust_settling"] = {"draws": 0}
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(raw, SHIPPED)
+    assert any("robust_settling" in p.path for p in info.value.problems)

@@ -28,6 +28,7 @@ from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
 from .report import REPORT_TITLE, report_markdown, summary_json
 from .robust_answer import robust_answer
+from .robust_search import SearchDraws, judged_front
 from .robustness import design_draws, plot_robustness, run_robustness, summary
 from .search import run_family
 from .section import accurate_evaluation, family_raw, study_objective, study_spec
@@ -255,10 +256,25 @@ def _seed_records(spec, client, log, stop) -> dict:
 
 
 def _resimulated_front(fam, records, client, log, stop, progress: bool):
-    """The family's search front simulated again by the accurate master: (front, pairs)."""
+    """The family's search front simulated again by the accurate master.
+
+    The search front is the non-dominated set as the search judged it (a robust search's by
+    its told values, :func:`~orchestrator.study.robust_search.judged_front`).
+
+    Returns
+    -------
+    front : list of dict
+        The accurate records' non-dominated feasible set (what the tables show).
+    pairs : list of tuple
+        (search record, accurate record) of each design of the search front.
+    candidates : list of dict
+        The designs the settled-in-every-draw answer tries: ``front`` for a nominal search;
+        every feasible accurate record for a robust one (its designs were chosen for their
+        draws, and the nominal front can drop them).
+    """
     from tqdm import tqdm
 
-    searched = front(records)
+    searched = judged_front(records)
     bar = (tqdm(total=len(searched), desc=f"{fam.name} re-simulating the front", unit="eval",
                 dynamic_ncols=True) if progress and searched else None)
     ev = Evaluator(fam.accurate, client, log, progress=bar, should_stop=stop)
@@ -267,7 +283,10 @@ def _resimulated_front(fam, records, client, log, stop, progress: bool):
     finally:
         if bar is not None:
             bar.close()
-    return front(accurate), list(zip(searched, accurate, strict=True))
+    nominal_front = front(accurate)
+    candidates = ([r for r in accurate if r.get("feasible")] if fam.robust is not None
+                  else nominal_front)
+    return nominal_front, list(zip(searched, accurate, strict=True)), candidates
 
 
 def _robustness_subjects(spec, knees: dict, answers: list, fronts: dict, out: Path):
@@ -311,15 +330,23 @@ def _warm_starts(args, spec, out: Path) -> dict:
 def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     progress = not args.no_progress
     seeds = _seed_records(spec, client, log, stop)
-    runs, fronts, pairs, earlier = {}, {}, {}, {}
+    runs, fronts, pairs, earlier, candidates, told = {}, {}, {}, {}, {}, {}
     for fam in spec.families:
         ev = Evaluator(fam.problem, client, log, should_stop=stop, log_only=args.replay_only)
+        draws = (None if fam.robust is None else
+                 SearchDraws(spec, fam, client, log, out / "knees", should_stop=stop,
+                             log_only=args.replay_only))
         runs[fam.name] = run = run_family(fam, ev, spec.search, spec.reference, progress,
                                           on_generation=clock.save,
-                                          warm_start=starts.get(fam.name))
-        earlier[fam.name] = logged_designs(fam, ev, run.records)
-        fronts[fam.name], pairs[fam.name] = _resimulated_front(
+                                          warm_start=starts.get(fam.name), draws=draws)
+        # a robust search's front is judged by its draws: designs logged without them
+        # (another family's, an earlier box's) cannot join it
+        earlier[fam.name] = [] if draws is not None else logged_designs(fam, ev, run.records)
+        fronts[fam.name], pairs[fam.name], candidates[fam.name] = _resimulated_front(
             fam, run.records + earlier[fam.name], client, log, stop, progress)
+        if draws is not None:
+            told[fam.name] = {**fam.robust, "draws_run": draws.runs,
+                              "candidates": len(candidates[fam.name])}
     knees = {}
     for fam in spec.families:
         k = knee(fronts[fam.name])
@@ -349,8 +376,8 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
                 side["robustness"] = names[side["key"]]
     settled = []
     if draws > 0 and knees:
-        settled = _settled_in_every_draw(spec, fronts, kinds, client, log, draws, out, stop,
-                                         progress)
+        settled = _settled_in_every_draw(spec, candidates, kinds, client, log, draws, out,
+                                         stop, progress)
     result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds)
     result["equal_settling"] = table
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
@@ -361,6 +388,8 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
             "front_points": sum(s["key"] in keys for s, _ in pairs[fam.name]),
             "at_equal_settling": run_alone(runs[fam.name].records, earlier[fam.name],
                                            spec.comparison) if keys else []}
+    for name, entry in told.items():
+        result["families"][name]["robust_settling"] = entry
     result["answer"] = answers
     result["robust_answer"] = settled
     result["wall_time"] = clock.elapsed

@@ -124,7 +124,27 @@ def _convergence(fams) -> list[str]:
                 "**no** (the log ends there: --replay-only)" if e.get("log_ended") else
                 "**no** (generation cap)")
         lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} |")
-    return lines + [""] + _warm(fams) + _earlier(fams)
+    return lines + [""] + _robust_searches(fams) + _warm(fams) + _earlier(fams)
+
+
+def _robust_searches(fams) -> list[str]:
+    """The families searched for robust settling, and what their search was told."""
+    used = {f: e["robust_settling"] for f, e in fams.items() if e.get("robust_settling")}
+    if not used:
+        return []
+    lines = ["Searched for robust settling (`robust_settling`): NSGA-II was told each "
+             "design's nominal peak and its latest tip settling time over the nominal plant and "
+             "its own seeded draws of the plant (the search's master), and a design with an "
+             "infeasible draw is infeasible; the hypervolume above is of that front. Its designs "
+             "non-dominated on those told values, each re-simulated nominally, are the family's "
+             "candidates in the settled-in-every-draw answer, whose draws (another seed) check "
+             "them out of sample; the tables of nominal values show their nominal front.", "",
+             "| family | draws per design | seed | draws run | candidates |",
+             "|---|---|---|---|---|"]
+    for fam, r in used.items():
+        lines.append(f"| {fam} | {r['draws']} | {r['seed']} | {r['draws_run']} | "
+                     f"{r['candidates']} |")
+    return lines + [""]
 
 
 def _warm(fams) -> list[str]:

@@ -67,7 +67,9 @@ def robust_answer(fronts: dict, kinds: dict, limits, draws) -> list[dict]:
     Parameters
     ----------
     fronts : dict
-        Family -> re-simulated front (records).
+        Family -> the designs it may pick from (records): its re-simulated front, or, for a
+        family searched for robust settling, every re-simulated design of the set its search
+        judged non-dominated (:mod:`orchestrator.study.robust_search`).
     kinds : dict
         Family -> its kind (:data:`~orchestrator.study.answer.CIRCULAR`, ...).
     limits : sequence of float

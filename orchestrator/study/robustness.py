@@ -25,12 +25,15 @@ from .fronts import save_axes
 from .search import objectives_of
 from .section import accurate_evaluation, robustness_values, study_objective
 
-__all__ = ["robustness_problem", "run_robustness", "summary", "DesignDraws", "design_draws",
-           "plot_robustness"]
+__all__ = ["robustness_problem", "draw_points", "draw_settling", "run_robustness", "summary",
+           "DesignDraws", "design_draws", "plot_robustness"]
 
 
-def robustness_problem(spec, family, knee_raw: dict):
+def robustness_problem(spec, family, knee_raw: dict, evaluation: dict | None = None):
     """The design problem whose search coordinates are the draws around ``knee_raw``.
+
+    Each draw is simulated with ``evaluation`` (an ``optimize.evaluation``; by default the
+    study's accurate one).
 
     Raises
     ------
@@ -62,14 +65,19 @@ def robustness_problem(spec, family, knee_raw: dict):
         "constraints": copy.deepcopy(study.get("constraints", []))
         + copy.deepcopy(family.spec.get("constraints", [])),
         "algorithm": {"method": "differential_evolution"}}
-    raw["optimize"]["evaluation"] = accurate_evaluation(study)
+    raw["optimize"]["evaluation"] = (accurate_evaluation(study) if evaluation is None
+                                     else copy.deepcopy(evaluation))
     return design_problem(parse_scenario(raw, spec.scenario.source,
                                          resolve_fmu=spec.resolve_fmu))
 
 
-def _draw_points(spec, problem, draws: int) -> np.ndarray:
-    """The ``draws`` seeded points (unit cube) of ``problem``: the same for every design."""
-    rng = np.random.default_rng(int(spec.robustness["seed"]))
+def draw_points(seed: int, problem, draws: int) -> np.ndarray:
+    """The ``draws`` points (unit cube) of ``problem`` from ``seed``: the same for every design.
+
+    The generator's stream is extended, not redrawn, by a larger ``draws``: the first draws
+    of 16 are the 8 draws of the same seed.
+    """
+    rng = np.random.default_rng(int(seed))
     return rng.uniform(0.0, 1.0, size=(draws, len(problem.variables)))
 
 
@@ -96,7 +104,7 @@ def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool
     out = {}
     for name, (family, raw) in subjects.items():
         problem = robustness_problem(spec, family, raw)
-        points = _draw_points(spec, problem, draws)
+        points = draw_points(spec.robustness["seed"], problem, draws)
         ev = Evaluator(problem, client, log, should_stop=should_stop)
         ev.progress = (tqdm(total=draws, desc=f"robustness {name}", unit="eval")
                        if progress else None)
@@ -108,7 +116,7 @@ def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool
     return out
 
 
-def _draw_settling(rec: dict) -> float | None:
+def draw_settling(rec: dict) -> float | None:
     """A draw's tip settling time [s]; None for a draw that is infeasible (or failed)."""
     return float(objectives_of(rec)[1]) if rec.get("feasible") and rec.get("terms") else None
 
@@ -124,7 +132,7 @@ def summary(records) -> dict:
     F = F[np.all(F < 1e5, axis=1)] if F.size else F
     res = {"draws": len(records), "simulated": int(len(F)),
            "feasible": sum(bool(r.get("feasible")) for r in records),
-           "settling_times": [_draw_settling(r) for r in records]}
+           "settling_times": [draw_settling(r) for r in records]}
     for j, name in enumerate(("tip_peak", "tip_settling_time")):
         if len(F):
             col = F[:, j]
@@ -137,7 +145,7 @@ def summary(records) -> dict:
 
 def _late(rec: dict, limit: float) -> bool:
     """Whether a draw's record is infeasible (or failed) or settles after ``limit`` [s]."""
-    t = _draw_settling(rec)
+    t = draw_settling(rec)
     return t is None or t > limit
 
 
@@ -225,7 +233,7 @@ def design_draws(spec, families: dict, client, log, draws: int, out,
             fam = families[family]
             problem = robustness_problem(spec, fam, knee_scenario(spec, fam, rec, out))
             evaluators[rec["key"]] = (Evaluator(problem, client, log, should_stop=should_stop),
-                                      _draw_points(spec, problem, draws))
+                                      draw_points(spec.robustness["seed"], problem, draws))
         ev, points = evaluators[rec["key"]]
         return ev.records([points[i] for i in indices])
 

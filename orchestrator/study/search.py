@@ -134,9 +134,16 @@ def _told(rec, names) -> tuple[list, list]:
 
 
 def feasible_front(records) -> np.ndarray:
-    """The objectives of the non-dominated feasible records, shape (n, 2) (each design once)."""
+    """The objectives of the non-dominated feasible records, shape (n, 2) (each design once).
+
+    As the search judges them: a robust search's records by their told values
+    (:func:`orchestrator.study.robust_search.told_view`).
+    """
     from pymoo.util.nds.non_dominated_sorting import find_non_dominated
 
+    from .robust_search import told_view
+
+    records = [told_view(r) for r in records]
     F = np.array(sorted({objectives_of(r) for r in records if r.get("feasible")}),
                  dtype=float).reshape(-1, 2)
     return F[find_non_dominated(F)] if len(F) else F
@@ -182,7 +189,7 @@ def converged_at(history, tolerance: float, window: int) -> bool:
 
 
 def run_family(family, evaluator, search: dict, reference, progress: bool = True,
-               on_generation=None, warm_start=None) -> FamilyRun:
+               on_generation=None, warm_start=None, draws=None) -> FamilyRun:
     """Run NSGA-II on ``family`` with ``evaluator`` (one batch per generation).
 
     Parameters
@@ -203,6 +210,11 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         The first generation (``X``: at least a population of points in the unit cube, one
         column per variable; NSGA-II's survival keeps a population of a larger one) and where
         it came from (:func:`orchestrator.study.warm.load_or_make`); random without it.
+    draws : callable, optional
+        A robust search's draws (:class:`orchestrator.study.robust_search.SearchDraws`):
+        ``draws(records, bar)`` returns each record with what its draws told, and NSGA-II
+        is told those values (:func:`~orchestrator.study.robust_search.told_view`) with one
+        more constraint.
 
     Returns
     -------
@@ -215,9 +227,10 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
     from tqdm import tqdm
 
     from ..design.optimizer import LogEnded
+    from .robust_search import ROBUST_CONSTRAINT, told_view
 
     problem = family.problem
-    names = problem.constraint_names()
+    names = problem.constraint_names() + ([ROBUST_CONSTRAINT] if draws is not None else [])
     n = len(problem.variables)
     space = Problem(n_var=n, n_obj=2, n_ieq_constr=len(names), xl=np.zeros(n),
                     xu=np.ones(n))
@@ -240,6 +253,8 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         evaluator.progress = bar
         try:
             recs = evaluator.records([to_problem_coordinates(family, x) for x in X])
+            if draws is not None:
+                recs = draws(recs, bar)
         except LogEnded:
             run.log_ended = True
             break
@@ -247,7 +262,7 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
             if bar is not None:
                 bar.close()
             evaluator.progress = None
-        told = [_told(r, names) for r in recs]
+        told = [_told(told_view(r), names) for r in recs]
         F = np.array([t[0] for t in told], dtype=float)
         G = np.array([t[1] for t in told], dtype=float).reshape(len(recs), len(names))
         static = StaticProblem(space, F=F, G=G) if names else StaticProblem(space, F=F)

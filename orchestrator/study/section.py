@@ -71,6 +71,10 @@ class Family:
         For each family of ``contains``, the values its designs have of this family's
         variables that it does not vary (``{"shaping": {"drive.Np": 0.00845}}``: the 1:1
         drive's step-down ratio), so that its designs are designs of this family.
+    robust : dict or None
+        ``robust_settling`` with its seed filled in (``draws``, ``seed``): the family is
+        searched for its latest settling over that many draws of the plant
+        (:mod:`orchestrator.study.robust_search`); None for a nominal search.
     """
 
     name: str
@@ -80,6 +84,7 @@ class Family:
     accurate: object = None
     contains: tuple = ()
     contains_at: dict = field(default_factory=dict)
+    robust: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -463,6 +468,24 @@ def robustness_values(scenario: Scenario, refs) -> tuple[dict, list]:
     return values, problems
 
 
+def _robust_settling(families: list, study: dict, robustness: dict, problems: list) -> list:
+    """The families with their ``robust_settling`` resolved (its seed filled in, checked)."""
+    out = []
+    for fam in families:
+        given = fam.spec.get("robust_settling")
+        if given is not None:
+            seed = int(given.get("seed", int(robustness["seed"]) + 1))
+            if seed == int(robustness["seed"]):
+                problems.append(Problem(
+                    f"$.study.families.{fam.name}.robust_settling.seed",
+                    f"expected a seed other than study.robustness.seed ({seed}): the report's "
+                    f"draws check the designs this search finds, and with the same seed they "
+                    f"would be the plants it was told"))
+            fam = replace(fam, robust={"draws": int(given["draws"]), "seed": seed})
+        out.append(fam)
+    return out
+
+
 def study_spec(scenario: Scenario) -> StudySpec:
     """Check the scenario's ``study`` section against the FMUs and resolve every family.
 
@@ -503,6 +526,9 @@ def study_spec(scenario: Scenario) -> StudySpec:
     search = dict(SEARCH_DEFAULTS, **study.get("search", {}))
     search["convergence"] = dict(SEARCH_DEFAULTS["convergence"], **search["convergence"])
     robustness = dict(ROBUSTNESS_DEFAULTS, **study.get("robustness", {}))
+    families = _robust_settling(families, study, robustness, problems)
+    if problems:
+        raise ScenarioError(scenario.source, list(dict.fromkeys(problems)))
     cases = copy.deepcopy(scenario.raw.get("cases", {}))
     comparison = tuple(float(t) for t in study.get("comparison", {}).get(
         "settling_times", COMPARISON_TIMES))
