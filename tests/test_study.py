@@ -420,3 +420,56 @@ def test_a_warm_started_study_asks_for_the_files_designs_and_replays_them(tmp_pa
     capsys.readouterr()
     assert study_main(args + ["--resume", "--warm-start", str(other)]) == 2
     assert "another --seed" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
+    """robust_settling: every nominally feasible design of the family is simulated again under
+    its draws (seed 2, the search's master: the co-simulation here), NSGA-II is told the
+    latest settling, and the report's draws (seed 1, the accurate master) are other plants."""
+    from orchestrator.design.evaluation import make_task
+    from orchestrator.design.optimizer import fmu_hashes
+    from orchestrator.study.knees import knee_scenario
+    from orchestrator.study.robustness import draw_points, robustness_problem
+
+    path = tiny(tmp_path, families=("hyperbolic",))
+    raw = json.loads(path.read_text())
+    fam = copy.deepcopy(raw["study"]["families"]["hyperbolic"])
+    fam["robust_settling"] = {"draws": 2}
+    raw["study"]["families"]["hyperbolic_robust"] = fam
+    path.write_text(json.dumps(raw))
+    out = tmp_path / "out"
+    assert study_main([str(path), "--out", str(out), "--workers", "0", "--no-progress",
+                       "--robustness", "2"]) == 0
+    log = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
+    by_key = {r["key"]: r for r in log}
+    result = json.loads((out / "study.json").read_text())
+    entry = result["families"]["hyperbolic_robust"]
+    spec = study_spec(parse_scenario(raw, path))
+    robust = next(f for f in spec.families if f.name == "hyperbolic_robust")
+    searched = [r for r in log if r["key"] in _accurate_keys(log, robust.problem)]
+    feasible = [r for r in searched if r["feasible"]]
+    assert feasible, "the tiny search found no feasible design: nothing was drawn"
+    assert entry["robust_settling"] == {"draws": 2, "seed": 2, "draws_run": 2 * len(feasible),
+                                        "candidates": entry["robust_settling"]["candidates"]}
+    assert result["families"]["hyperbolic"].get("robust_settling") is None
+    for rec in feasible:
+        kr = knee_scenario(spec, robust, rec, out / "knees")
+        for key in ("coupling", "experiment"):  # the search's, not the knee file's
+            kr.pop(key, None)
+            if key in raw:
+                kr[key] = copy.deepcopy(raw[key])
+        problem = robustness_problem(spec, robust, kr, evaluation=raw["study"]["evaluation"])
+        assert problem.evaluation.coupling.algorithm == "implicit"  # the search's master
+        hashes = fmu_hashes(problem.evaluation)
+        keys = [make_task(problem, problem.parameters(problem.design(x)), hashes)["key"]
+                for x in draw_points(2, problem, 2)]
+        assert all(k in by_key for k in keys)  # drawn and logged
+        others = [make_task(problem, problem.parameters(problem.design(x)), hashes)["key"]
+                  for x in draw_points(1, problem, 2)]
+        assert not set(others) & set(keys)  # the report's seed draws other plants
+    # the hypervolume as told is at most the nominal family's (the same first generation:
+    # same seed and box; a told settling is never earlier, a told feasible design never more)
+    hv = entry["hypervolume"][-1]["hypervolume"]
+    assert 0.0 <= hv <= result["families"]["hyperbolic"]["hypervolume"][-1]["hypervolume"]
+    assert "Searched for robust settling" in (out / "report.md").read_text()
