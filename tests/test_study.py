@@ -450,8 +450,16 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
     searched = [r for r in log if r["key"] in _accurate_keys(log, robust.problem)]
     feasible = [r for r in searched if r["feasible"]]
     assert feasible, "the tiny search found no feasible design: nothing was drawn"
-    assert entry["robust_settling"] == {"draws": 2, "seed": 2, "draws_run": 2 * len(feasible),
-                                        "candidates": entry["robust_settling"]["candidates"]}
+    told = entry["robust_settling"]
+    assert {k: told[k] for k in ("draws", "seed", "draws_run")} == {
+        "draws": 2, "seed": 2, "draws_run": 2 * len(feasible)}
+    # told: a design settled by t in its draws settled by t nominally, so the told best at t
+    # is never below the nominal search's best at t
+    assert list(told["told_at"]) == [f"{t:g}" for t in spec.comparison]
+    for t, peak in told["told_at"].items():
+        settled = [r["terms"]["tip_peak"] for r in feasible
+                   if r["terms"]["tip_settling_time"] <= float(t)]
+        assert peak is None or (settled and peak >= min(settled))
     assert result["families"]["hyperbolic"].get("robust_settling") is None
     for rec in feasible:
         kr = knee_scenario(spec, robust, rec, out / "knees")

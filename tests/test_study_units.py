@@ -1186,3 +1186,16 @@ def test_robust_settling_takes_its_own_seed():
     with pytest.raises(ScenarioError) as info:
         parse_scenario(raw, SHIPPED)
     assert any("robust_settling" in p.path for p in info.value.problems)
+
+
+def test_the_report_says_what_a_robust_search_was_told():
+    from orchestrator.study.report import _robust_searches
+
+    assert _robust_searches({"shaping": {"robust_settling": None}}) == []
+    lines = _robust_searches({
+        "shaping": {},
+        "gear": {"robust_settling": {"draws": 4, "seed": 2, "draws_run": 1076,
+                                     "candidates": 117,
+                                     "told_at": {"3.5": None, "4": 0.02721}}}})
+    assert "| gear | 4 | 2 | 1076 | 117 |" in lines
+    assert "| family | 3.5 s | 4 s |" in lines and "| gear | - | 0.02721 |" in lines

@@ -28,7 +28,7 @@ from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
 from .report import REPORT_TITLE, report_markdown, summary_json
 from .robust_answer import robust_answer
-from .robust_search import SearchDraws, judged_front
+from .robust_search import SearchDraws, judged_front, told_view
 from .robustness import design_draws, plot_robustness, run_robustness, summary
 from .search import run_family
 from .section import accurate_evaluation, family_raw, study_objective, study_spec
@@ -345,8 +345,11 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
         fronts[fam.name], pairs[fam.name], candidates[fam.name] = _resimulated_front(
             fam, run.records + earlier[fam.name], client, log, stop, progress)
         if draws is not None:
+            judged = front([told_view(r) for r in run.records])
             told[fam.name] = {**fam.robust, "draws_run": draws.runs,
-                              "candidates": len(candidates[fam.name])}
+                              "candidates": len(candidates[fam.name]),
+                              "told_at": {t: p[fam.name] for t, p in equal_settling(
+                                  {fam.name: judged}, spec.comparison).items()}}
     knees = {}
     for fam in spec.families:
         k = knee(fronts[fam.name])

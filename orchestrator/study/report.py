@@ -144,6 +144,17 @@ def _robust_searches(fams) -> list[str]:
     for fam, r in used.items():
         lines.append(f"| {fam} | {r['draws']} | {r['seed']} | {r['draws_run']} | "
                      f"{r['candidates']} |")
+    times = list(next(iter(used.values())).get("told_at", {}))
+    if times:
+        lines += ["", "What the search was told: the smallest nominal peak [m] among its designs "
+                  "that settle by then on the nominal plant and in every one of its draws "
+                  "(search values, before the re-simulation; the settled-in-every-draw answer "
+                  "checks them under the report's draws).", "",
+                  "| family | " + " | ".join(f"{t} s" for t in times) + " |",
+                  "|---|" + "---|" * len(times)]
+        for fam, r in used.items():
+            lines.append(f"| {fam} | " + " | ".join(
+                _f((r.get("told_at") or {}).get(t)) for t in times) + " |")
     return lines + [""]
 
 
