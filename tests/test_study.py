@@ -86,9 +86,16 @@ def test_shipped_two_beam_and_dc_studies_resolve():
         path = ROOT / "scenarios" / f"{name}.json"
         spec = study_spec(parse_scenario(json.loads(path.read_text()), path))
         dc_only = ["regulator_drive"] if len(drives) == 1 else []
+        robust = ["freeform_convex_robust"] if dc_only else []
         assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping",
                                                    "shaping_ratio", "hyperbolic",
-                                                   "hyperbolic_convex", "freeform_convex"]
+                                                   "hyperbolic_convex", "freeform_convex",
+                                                   *robust]
+        # the DC drive's free-form gear is searched a second time for robust settling, with
+        # draws other than the report's
+        assert [f.robust for f in spec.families if f.robust] == (
+            [{"draws": 8, "seed": 2}] if dc_only else [])
+        assert spec.robustness["seed"] != 2
         # the free-ratio circular baseline varies every drive's step-down box; on the DC drive
         # its LQR is designed on the drive plant at that ratio
         ratio = next(f for f in spec.families if f.name == "shaping_ratio").problem
