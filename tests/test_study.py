@@ -469,11 +469,7 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
         assert peak is None or (settled and peak >= min(settled))
     assert result["families"]["hyperbolic"].get("robust_settling") is None
     for rec in feasible:
-        kr = knee_scenario(spec, robust, rec, out / "knees")
-        for key in ("coupling", "experiment"):  # the search's, not the knee file's
-            kr.pop(key, None)
-            if key in raw:
-                kr[key] = copy.deepcopy(raw[key])
+        kr = knee_scenario(spec, robust, rec, out / "knees", accurate=False)
         problem = robustness_problem(spec, robust, kr, evaluation=raw["study"]["evaluation"])
         assert problem.evaluation.coupling.algorithm == "implicit"  # the search's master
         hashes = fmu_hashes(problem.evaluation)

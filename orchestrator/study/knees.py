@@ -24,8 +24,13 @@ from .section import family_raw
 __all__ = ["knee_scenario", "knee_gear", "write_knee"]
 
 
-def knee_scenario(spec, family, rec, out: Path) -> dict:
-    """The knee of ``family`` as scenario JSON (FMU names kept as in the study file)."""
+def knee_scenario(spec, family, rec, out: Path, accurate: bool = True) -> dict:
+    """The knee of ``family`` as scenario JSON (FMU names kept as in the study file).
+
+    ``accurate=False`` keeps the scenario's own coupling and step (the search's master, which
+    a robust search's draws run on) instead of the study's accurate ones. The description is
+    the same either way: it is part of every draw's evaluation key.
+    """
     raw = family_raw(spec.scenario.raw, family.spec, rec["parameters"])
     raw["name"] = f"{spec.scenario.raw.get('name', 'study')}_knee_{family.name}"
     terms = rec["terms"]
@@ -35,9 +40,10 @@ def knee_scenario(spec, family, rec, out: Path) -> dict:
                           f"settling time of the tip angle "
                           f"{terms.get('tip_settling_time', float('nan')):.6g} s, with the "
                           f"study's accurate coupling.")
-    raw["coupling"] = copy.deepcopy(spec.accurate["coupling"])
-    if "step" in spec.accurate:
-        raw["experiment"] = dict(raw["experiment"], step=spec.accurate["step"])
+    if accurate:
+        raw["coupling"] = copy.deepcopy(spec.accurate["coupling"])
+        if "step" in spec.accurate:
+            raw["experiment"] = dict(raw["experiment"], step=spec.accurate["step"])
     raw["output_dir"] = str(out / f"{family.name}_run")
     for inst in raw["instances"].values():  # file FMUs: absolute, the knee lives elsewhere
         fmu = inst.get("fmu", "")

@@ -29,7 +29,7 @@ from __future__ import annotations
 from ..design.optimizer import Evaluator
 from .robustness import draw_points, draw_settling, robustness_problem
 from .search import objectives_of
-from .section import TIP_SETTLING, family_raw
+from .section import TIP_SETTLING
 
 __all__ = ["ROBUST", "ROBUST_CONSTRAINT", "told_view", "judged_front", "SearchDraws"]
 
@@ -113,12 +113,7 @@ class SearchDraws:
     def _draw(self, rec: dict, progress) -> dict:
         from .knees import knee_scenario
 
-        raw = knee_scenario(self.spec, self.family, rec, self.out)
-        base = family_raw(self.spec.scenario.raw, self.family.spec, rec["parameters"])
-        for key in ("coupling", "experiment"):  # the search's master, not the knee's
-            raw.pop(key, None)
-            if key in base:
-                raw[key] = base[key]
+        raw = knee_scenario(self.spec, self.family, rec, self.out, accurate=False)
         problem = robustness_problem(self.spec, self.family, raw,
                                      evaluation=self.evaluation or {})
         ev = Evaluator(problem, self.client, self.log, progress=progress,
@@ -138,14 +133,13 @@ class SearchDraws:
         A design that is not nominally feasible is not drawn (it is infeasible whatever its
         draws); its field says 0 draws.
         """
-        drawn = [r for r in records if r.get("feasible") and r.get("terms")]
+        drawn = {r["key"] for r in records if r.get("feasible") and r.get("terms")}
         if progress is not None:
-            progress.total += self.draws * len({r["key"] for r in drawn
-                                                if r["key"] not in self._told})
+            progress.total += self.draws * len(drawn - set(self._told))
             progress.refresh()
         out = []
         for rec in records:
-            if rec.get("feasible") and rec.get("terms"):
+            if rec["key"] in drawn:
                 if rec["key"] not in self._told:
                     self._told[rec["key"]] = self._draw(rec, progress)
                 told = self._told[rec["key"]]
