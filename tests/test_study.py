@@ -437,12 +437,12 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
     from orchestrator.design.evaluation import make_task
     from orchestrator.design.optimizer import fmu_hashes
     from orchestrator.study.knees import knee_scenario
-    from orchestrator.study.robustness import draw_points, robustness_problem
+    from orchestrator.study.robustness import corner_points, draw_points, robustness_problem
 
     path = tiny(tmp_path, families=("hyperbolic",))
     raw = json.loads(path.read_text())
     fam = copy.deepcopy(raw["study"]["families"]["hyperbolic"])
-    fam["robust_settling"] = {"draws": 2}
+    fam["robust_settling"] = {"draws": 2, "corners": [{"beam.EI": "low", "beam.rho": "high"}]}
     raw["study"]["families"]["hyperbolic_robust"] = fam
     path.write_text(json.dumps(raw))
     out = tmp_path / "out"
@@ -458,8 +458,9 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
     feasible = [r for r in searched if r["feasible"]]
     assert feasible, "the tiny search found no feasible design: nothing was drawn"
     told = entry["robust_settling"]
-    assert {k: told[k] for k in ("draws", "seed", "draws_run")} == {
-        "draws": 2, "seed": 2, "draws_run": 2 * len(feasible)}
+    assert {k: told[k] for k in ("draws", "seed", "corners", "draws_run")} == {
+        "draws": 2, "seed": 2, "corners": [{"beam.EI": "low", "beam.rho": "high"}],
+        "draws_run": 3 * len(feasible)}  # 2 random draws and the corner, per design
     # told: a design settled by t in its draws settled by t nominally, so the told best at t
     # is never below the nominal search's best at t
     assert list(told["told_at"]) == [f"{t:g}" for t in spec.comparison]
@@ -476,6 +477,14 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
         keys = [make_task(problem, problem.parameters(problem.design(x)), hashes)["key"]
                 for x in draw_points(2, problem, 2)]
         assert all(k in by_key for k in keys)  # drawn and logged
+        [corner] = corner_points(problem, told["corners"], spec.robustness["spread"])
+        values = problem.design(corner)  # the softest beam, every other parameter nominal
+        start = {v.name: v.start for v in problem.variables}
+        assert values["beam.EI"] == pytest.approx(0.9 * start["beam.EI"], rel=1e-12)
+        assert values["beam.rho"] == pytest.approx(1.1 * start["beam.rho"], rel=1e-12)
+        assert all(values[n] == pytest.approx(start[n], rel=1e-12) for n in values
+                   if n not in ("beam.EI", "beam.rho"))
+        assert make_task(problem, problem.parameters(values), hashes)["key"] in by_key
         others = [make_task(problem, problem.parameters(problem.design(x)), hashes)["key"]
                   for x in draw_points(1, problem, 2)]
         assert not set(others) & set(keys)  # the report's seed draws other plants

@@ -1173,8 +1173,9 @@ def test_robust_settling_takes_its_own_seed():
     fams["regulator"]["robust_settling"] = {"draws": 2, "seed": 7}
     spec = study_spec(parse_scenario(raw, SHIPPED))
     by = {f.name: f for f in spec.families}
-    assert by["hyperbolic_convex"].robust == {"draws": 3, "seed": spec.robustness["seed"] + 1}
-    assert by["regulator"].robust == {"draws": 2, "seed": 7}
+    assert by["hyperbolic_convex"].robust == {"draws": 3, "seed": spec.robustness["seed"] + 1,
+                                              "corners": []}
+    assert by["regulator"].robust == {"draws": 2, "seed": 7, "corners": []}
     assert by["shaping"].robust is None
     fams["regulator"]["robust_settling"]["seed"] = spec.robustness["seed"]
     with pytest.raises(ScenarioError) as info:
@@ -1188,6 +1189,47 @@ def test_robust_settling_takes_its_own_seed():
     assert any("robust_settling" in p.path for p in info.value.problems)
 
 
+def test_robust_settling_corners_name_the_drawn_parameters():
+    raw = json.loads(SHIPPED.read_text())
+    fams = raw["study"]["families"]
+    soft = {"beam.EI": "low", "beam.rho": "high"}
+    fams["regulator"]["robust_settling"] = {"draws": 2, "corners": [soft, {"beam.EI": "high"}]}
+    spec = study_spec(parse_scenario(raw, SHIPPED))
+    [reg] = [f for f in spec.families if f.name == "regulator"]
+    assert reg.robust["corners"] == [soft, {"beam.EI": "high"}]
+    fams["regulator"]["robust_settling"]["corners"] = [{"beam.E": "low"}]
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, SHIPPED))
+    [p] = info.value.problems
+    assert p.path == "$.study.families.regulator.robust_settling.corners[0].beam.E"
+    assert "beam.EI" in p.message and "'beam.E'" in p.message
+    for bad in ([{"beam.EI": "lowest"}], [{}], []):
+        fams["regulator"]["robust_settling"]["corners"] = bad
+        with pytest.raises(ScenarioError) as info:
+            parse_scenario(raw, SHIPPED)
+        assert any("corners" in p.path for p in info.value.problems), bad
+
+
+def test_corner_points_put_the_named_parameters_at_their_ends():
+    from orchestrator.design.problem import DesignVariable
+    from orchestrator.study.robustness import corner_points
+
+    class Problem:  # the variables robustness_problem makes: +/- 10 % about each value
+        variables = [DesignVariable(n, v * 0.9 if v > 0 else v * 1.1,
+                                    v * 1.1 if v > 0 else v * 0.9, v)
+                     for n, v in (("beam.EI", 2.0), ("beam.rho", 0.5), ("drive.Kb", -0.3))]
+
+    pts = corner_points(Problem(), [{"beam.EI": "low", "beam.rho": "high"},
+                                    {"beam.EI": "high", "drive.Kb": "high", "drive.Im": "low"}],
+                        0.1)
+    values = [{v.name: v.from_search(u) for v, u in zip(Problem.variables, p, strict=True)}
+              for p in pts]
+    assert values[0] == pytest.approx({"beam.EI": 1.8, "beam.rho": 0.55, "drive.Kb": -0.3})
+    # "high" is value x 1.1 also for a negative value; drive.Im (value 0, not drawn) is skipped
+    assert values[1] == pytest.approx({"beam.EI": 2.2, "beam.rho": 0.5, "drive.Kb": -0.33})
+    assert corner_points(Problem(), [], 0.1).shape == (0, 3)
+
+
 def test_the_report_says_what_a_robust_search_was_told():
     from orchestrator.study.report import _robust_searches
 
@@ -1197,5 +1239,10 @@ def test_the_report_says_what_a_robust_search_was_told():
         "gear": {"robust_settling": {"draws": 4, "seed": 2, "draws_run": 1076,
                                      "candidates": 117,
                                      "told_at": {"3.5": None, "4": 0.02721}}}})
-    assert "| gear | 4 | 2 | 1076 | 117 |" in lines
+    assert "| gear | 4 | 2 | none | 1076 | 117 |" in lines
+    [row] = [line for line in _robust_searches({"gear": {"robust_settling": {
+        "draws": 4, "seed": 2, "draws_run": 60, "candidates": 9,
+        "corners": [{"beam.EI": "low", "beam.rho": "high"}, {"beam.EI": "high"}]}}})
+        if line.startswith("| gear")]
+    assert row == "| gear | 4 + 2 | 2 | beam.EI low, beam.rho high; beam.EI high | 60 | 9 |"
     assert "| family | 3.5 s | 4 s |" in lines and "| gear | - | 0.02721 |" in lines

@@ -127,6 +127,12 @@ def _convergence(fams) -> list[str]:
     return lines + [""] + _robust_searches(fams) + _warm(fams) + _earlier(fams)
 
 
+def _corners(corners) -> str:
+    """``[{"beam.EI": "low", "beam.rho": "high"}]`` -> ``"beam.EI low, beam.rho high"``."""
+    return "; ".join(", ".join(f"{ref} {end}" for ref, end in c.items())
+                     for c in corners) or "none"
+
+
 def _robust_searches(fams) -> list[str]:
     """The families searched for robust settling, and what their search was told."""
     used = {f: e["robust_settling"] for f, e in fams.items() if e.get("robust_settling")}
@@ -139,11 +145,13 @@ def _robust_searches(fams) -> list[str]:
              "non-dominated on those told values, each re-simulated nominally, are the family's "
              "candidates in the settled-in-every-draw answer, whose draws (another seed) check "
              "them out of sample; the tables of nominal values show their nominal front.", "",
-             "| family | draws per design | seed | draws run | candidates |",
-             "|---|---|---|---|---|"]
+             "| family | draws per design | seed | corner plants | draws run | candidates |",
+             "|---|---|---|---|---|---|"]
     for fam, r in used.items():
-        lines.append(f"| {fam} | {r['draws']} | {r['seed']} | {r['draws_run']} | "
-                     f"{r['candidates']} |")
+        corners = r.get("corners") or []
+        told = f"{r['draws']}" + (f" + {len(corners)}" if corners else "")
+        lines.append(f"| {fam} | {told} | {r['seed']} | {_corners(corners)} | "
+                     f"{r['draws_run']} | {r['candidates']} |")
     times = list(next(iter(used.values())).get("told_at", {}))
     if times:
         lines += ["", "What the search was told: the smallest nominal peak [m] among its designs "

@@ -14,7 +14,12 @@ simulated again under ``draws`` seeded draws of the plant (the parameters and sp
   unless it is 0).
 
 The draws come from ``robust_settling.seed``, never ``study.robustness.seed``: the report's
-draws then check the designs this search finds out of sample. The nominal records stay in the
+draws then check the designs this search finds out of sample. ``robust_settling.corners``
+adds plants told to every design besides the random draws, parameters at an end of their
+spread (:func:`~orchestrator.study.robustness.corner_points`): random draws can miss the plant
+that breaks a design (4 uniform draws hold no beam 4 % or more soft with a probability of
+0.25 to 0.46, and a gear design's settling jumps by 1.2 to 1.9 s on such a beam), a corner
+cannot. The nominal records stay in the
 evaluation log as they are (each draw is logged under its own key), and the told values ride
 on the records the search holds (:data:`ROBUST`), so a resumed run tells NSGA-II the same
 values and asks for the same designs.
@@ -27,7 +32,7 @@ nominally with the accurate master; its nominal front is what the nominal tables
 from __future__ import annotations
 
 from ..design.optimizer import Evaluator
-from .robustness import draw_points, draw_settling, robustness_problem
+from .robustness import corner_points, draw_points, draw_settling, robustness_problem
 from .search import objectives_of
 from .section import TIP_SETTLING
 
@@ -106,6 +111,7 @@ class SearchDraws:
         self.client, self.log = client, log
         self.should_stop, self.log_only = should_stop, log_only
         self.draws, self.seed = int(family.robust["draws"]), int(family.robust["seed"])
+        self.corners = list(family.robust.get("corners") or [])
         self.evaluation = spec.scenario.raw["study"].get("evaluation")
         self._told: dict[str, dict] = {}
         self.runs = 0
@@ -118,11 +124,13 @@ class SearchDraws:
                                      evaluation=self.evaluation or {})
         ev = Evaluator(problem, self.client, self.log, progress=progress,
                        should_stop=self.should_stop, log_only=self.log_only)
-        draws = ev.records(list(draw_points(self.seed, problem, self.draws)))
+        points = [*draw_points(self.seed, problem, self.draws),
+                  *corner_points(problem, self.corners, float(self.spec.robustness["spread"]))]
+        draws = ev.records(points)
         self.runs += len(draws)
         times = [draw_settling(d) for d in draws]
         late = [t for t in times if t is not None]
-        return {"draws": self.draws, "seed": self.seed,
+        return {"draws": len(points), "seed": self.seed, "corners": len(self.corners),
                 "infeasible": sum(t is None for t in times),
                 "settling": max([objectives_of(rec)[1], *late]),
                 "settling_times": times}
@@ -135,7 +143,8 @@ class SearchDraws:
         """
         drawn = {r["key"] for r in records if r.get("feasible") and r.get("terms")}
         if progress is not None:
-            progress.total += self.draws * len(drawn - set(self._told))
+            progress.total += ((self.draws + len(self.corners))
+                               * len(drawn - set(self._told)))
             progress.refresh()
         out = []
         for rec in records:
@@ -144,7 +153,7 @@ class SearchDraws:
                     self._told[rec["key"]] = self._draw(rec, progress)
                 told = self._told[rec["key"]]
             else:
-                told = {"draws": 0, "seed": self.seed, "infeasible": 0, "settling": None,
-                        "settling_times": []}
+                told = {"draws": 0, "seed": self.seed, "corners": 0, "infeasible": 0,
+                        "settling": None, "settling_times": []}
             out.append({**rec, ROBUST: told})
         return out

@@ -25,8 +25,8 @@ from .fronts import save_axes
 from .search import objectives_of
 from .section import accurate_evaluation, robustness_values, study_objective
 
-__all__ = ["robustness_problem", "draw_points", "draw_settling", "run_robustness", "summary",
-           "DesignDraws", "design_draws", "plot_robustness"]
+__all__ = ["robustness_problem", "draw_points", "corner_points", "draw_settling",
+           "run_robustness", "summary", "DesignDraws", "design_draws", "plot_robustness"]
 
 
 def robustness_problem(spec, family, knee_raw: dict, evaluation: dict | None = None):
@@ -79,6 +79,38 @@ def draw_points(seed: int, problem, draws: int) -> np.ndarray:
     """
     rng = np.random.default_rng(int(seed))
     return rng.uniform(0.0, 1.0, size=(draws, len(problem.variables)))
+
+
+def corner_points(problem, corners, spread: float) -> np.ndarray:
+    """The points (unit cube) of ``problem`` of the corner plants ``corners``.
+
+    Each corner maps parameters ("instance.variable") to ``"low"`` (value x (1 - spread))
+    or ``"high"`` (value x (1 + spread)); every other parameter keeps its value (the draws'
+    centre, ``variable.start``). A parameter that is not a variable of ``problem`` is one
+    whose value is 0 (it is not drawn) and stays 0.
+
+    Examples
+    --------
+    A positive parameter's low end is the search coordinate 0, a negative one's is 1:
+
+    >>> from orchestrator.design.problem import DesignVariable
+    >>> class P:
+    ...     variables = [DesignVariable("beam.EI", 0.9, 1.1, 1.0),
+    ...                  DesignVariable("x.c", -1.1, -0.9, -1.0)]
+    >>> corner_points(P(), [{"beam.EI": "low", "x.c": "low"}], 0.1).round(12).tolist()
+    [[0.0, 1.0]]
+    """
+    names = [v.name for v in problem.variables]
+    out = np.array([[v.to_search(v.start) for v in problem.variables]] * len(corners),
+                   dtype=float).reshape(len(corners), len(names))
+    for i, corner in enumerate(corners):
+        for ref, end in corner.items():
+            if ref not in names:
+                continue
+            var = problem.variables[names.index(ref)]
+            out[i, names.index(ref)] = var.to_search(
+                var.start * (1 - spread if end == "low" else 1 + spread))
+    return np.clip(out, 0.0, 1.0)
 
 
 def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool = True,

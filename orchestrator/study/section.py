@@ -72,7 +72,8 @@ class Family:
         variables that it does not vary (``{"shaping": {"drive.Np": 0.00845}}``: the 1:1
         drive's step-down ratio), so that its designs are designs of this family.
     robust : dict or None
-        ``robust_settling`` with its seed filled in (``draws``, ``seed``): the family is
+        ``robust_settling`` with its seed filled in (``draws``, ``seed``, ``corners``, a
+        list, empty when none is given): the family is
         searched for its latest settling over that many draws of the plant
         (:mod:`orchestrator.study.robust_search`); None for a nominal search.
     """
@@ -481,7 +482,18 @@ def _robust_settling(families: list, study: dict, robustness: dict, problems: li
                     f"expected a seed other than study.robustness.seed ({seed}): the report's "
                     f"draws check the designs this search finds, and with the same seed they "
                     f"would be the plants it was told"))
-            fam = replace(fam, robust={"draws": int(given["draws"]), "seed": seed})
+            corners = [dict(c) for c in given.get("corners", [])]
+            for i, corner in enumerate(corners):
+                for ref in corner:
+                    if ref not in robustness["parameters"]:
+                        problems.append(Problem(
+                            f"$.study.families.{fam.name}.robust_settling.corners[{i}].{ref}",
+                            f"expected one of study.robustness.parameters "
+                            f"({', '.join(robustness['parameters'])}): a corner plant sets "
+                            f"parameters at an end of the spread the draws are taken from, "
+                            f"but found {ref!r}"))
+            fam = replace(fam, robust={"draws": int(given["draws"]), "seed": seed,
+                                       "corners": corners})
         out.append(fam)
     return out
 
