@@ -92,10 +92,13 @@ def test_shipped_two_beam_and_dc_studies_resolve():
                                                    "hyperbolic_convex", "freeform_convex",
                                                    *robust]
         # the DC drive's free-form gear is searched a second time for robust settling, with
-        # draws other than the report's
+        # random draws other than the report's and the beam's two frequency corners, which the
+        # report's draws end with too
+        freq = [{"beam.EI": "low", "beam.rho": "high"}, {"beam.EI": "high", "beam.rho": "low"}]
         assert [f.robust for f in spec.families if f.robust] == (
-            [{"draws": 8, "seed": 2}] if dc_only else [])
+            [{"draws": 4, "seed": 2, "corners": freq}] if dc_only else [])
         assert spec.robustness["seed"] != 2
+        assert spec.robustness["corners"] == (freq if dc_only else [])
         # the free-ratio circular baseline varies every drive's step-down box; on the DC drive
         # its LQR is designed on the drive plant at that ratio
         ratio = next(f for f in spec.families if f.name == "shaping_ratio").problem
@@ -444,6 +447,7 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
     fam = copy.deepcopy(raw["study"]["families"]["hyperbolic"])
     fam["robust_settling"] = {"draws": 2, "corners": [{"beam.EI": "low", "beam.rho": "high"}]}
     raw["study"]["families"]["hyperbolic_robust"] = fam
+    raw["study"].setdefault("robustness", {})["corners"] = [{"beam.EI": "high"}]
     path.write_text(json.dumps(raw))
     out = tmp_path / "out"
     assert study_main([str(path), "--out", str(out), "--workers", "0", "--no-progress",
@@ -492,4 +496,8 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
     # same seed and box; a told settling is never earlier, a told feasible design never more)
     hv = entry["hypervolume"][-1]["hypervolume"]
     assert 0.0 <= hv <= result["families"]["hyperbolic"]["hypervolume"][-1]["hypervolume"]
-    assert "Searched for robust settling" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Searched for robust settling" in report
+    # the report's draws: its 2 random draws, then the stiff beam (robustness.corners)
+    assert result["robustness"] and all(r["draws"] == 3 for r in result["robustness"].values())
+    assert "then the 1 corner plant beam.EI high" in report

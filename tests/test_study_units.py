@@ -1230,6 +1230,40 @@ def test_corner_points_put_the_named_parameters_at_their_ends():
     assert corner_points(Problem(), [], 0.1).shape == (0, 3)
 
 
+def test_the_reports_draws_end_with_the_corner_plants():
+    from types import SimpleNamespace
+
+    from orchestrator.design.problem import DesignVariable
+    from orchestrator.study.robustness import design_draws, draw_points, report_points
+
+    problem = SimpleNamespace(variables=[DesignVariable("beam.EI", 0.9, 1.1, 1.0),
+                                         DesignVariable("beam.rho", 0.45, 0.55, 0.5)])
+    spec = SimpleNamespace(robustness={"seed": 1, "spread": 0.1, "corners": [
+        {"beam.EI": "low", "beam.rho": "high"}, {"beam.EI": "high", "beam.rho": "low"}]})
+    pts = report_points(spec, problem, 3)
+    assert pts.shape == (5, 2)
+    assert np.array_equal(pts[:3], draw_points(1, problem, 3))  # draw i is draw i without
+    assert pts[3:].round(12).tolist() == [[0.0, 1.0], [1.0, 0.0]]
+    assert design_draws(spec, {}, None, None, 3, None).draws == 5
+    plain = SimpleNamespace(robustness={"seed": 1, "spread": 0.1, "corners": []})
+    assert np.array_equal(report_points(plain, problem, 3), draw_points(1, problem, 3))
+    assert design_draws(plain, {}, None, None, 3, None).draws == 3
+
+
+def test_robustness_corners_name_the_drawn_parameters():
+    raw = json.loads(SHIPPED.read_text())
+    raw["study"].setdefault("robustness", {})["corners"] = [{"beam.EI": "low"}]
+    assert study_spec(parse_scenario(raw, SHIPPED)).robustness["corners"] == [
+        {"beam.EI": "low"}]
+    raw["study"]["robustness"]["corners"] = [{"beam.EI": "low"}, {"lqr.Q[1]": "high"}]
+    with pytest.raises(ScenarioError) as info:
+        study_spec(parse_scenario(raw, SHIPPED))
+    [p] = info.value.problems
+    assert p.path == "$.study.robustness.corners[1].lqr.Q[1]"
+    del raw["study"]["robustness"]["corners"]
+    assert study_spec(parse_scenario(raw, SHIPPED)).robustness["corners"] == []
+
+
 def test_the_report_says_what_a_robust_search_was_told():
     from orchestrator.study.report import _robust_searches
 

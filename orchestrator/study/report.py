@@ -390,6 +390,15 @@ def _nesting(pairs) -> list[str]:
     return lines
 
 
+def _report_corners(corners) -> str:
+    """What the report's draws add for ``robustness.corners`` (nothing without them)."""
+    if not corners:
+        return ""
+    return (f", then the {len(corners)} corner plant{'s' if len(corners) > 1 else ''} "
+            f"{_corners(corners)} (each parameter at an end of the spread, the others at "
+            f"their value), so that settled in every draw includes the ends of the spread")
+
+
 def _robustness(spec, summary) -> list[str]:
     rob = summary["robustness"]
     if not rob:
@@ -399,7 +408,8 @@ def _robustness(spec, summary) -> list[str]:
              f"{spec.robustness.get('draws_run', '?')} draws of "
              f"{', '.join(spec.robustness['parameters'])} within +/- "
              f"{100 * spec.robustness['spread']:.0f} % (seed {spec.robustness['seed']}; the same "
-             f"draws for every design); `robustness.png`.", "",
+             f"draws for every design)" + _report_corners(spec.robustness.get("corners"))
+             + "; `robustness.png`.", "",
              "| design | feasible draws | peak mean [m] | peak 5-95 % [m] | tip settling mean "
              "[s] | tip settling 5-95 % [s] |", "|---|---|---|---|---|---|"]
     for f, r in rob.items():

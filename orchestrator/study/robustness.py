@@ -25,7 +25,7 @@ from .fronts import save_axes
 from .search import objectives_of
 from .section import accurate_evaluation, robustness_values, study_objective
 
-__all__ = ["robustness_problem", "draw_points", "corner_points", "draw_settling",
+__all__ = ["robustness_problem", "draw_points", "corner_points", "report_points", "draw_settling",
            "run_robustness", "summary", "DesignDraws", "design_draws", "plot_robustness"]
 
 
@@ -113,9 +113,21 @@ def corner_points(problem, corners, spread: float) -> np.ndarray:
     return np.clip(out, 0.0, 1.0)
 
 
+def report_points(spec, problem, draws: int) -> np.ndarray:
+    """The points of the report's draws of a design: ``draws`` random, then the corners.
+
+    The random draws are :func:`draw_points` of ``robustness.seed``; the corner plants
+    (``robustness.corners``, :func:`corner_points`) follow them, so a design's draw ``i <
+    draws`` is the same plant whether corners are given or not.
+    """
+    rob = spec.robustness
+    return np.vstack([draw_points(rob["seed"], problem, draws),
+                      corner_points(problem, rob.get("corners") or [], float(rob["spread"]))])
+
+
 def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool = True,
                    should_stop=None) -> dict:
-    """Simulate every subject design under ``draws`` seeded draws.
+    """Simulate every subject design under ``draws`` seeded draws and the corner plants.
 
     Every design sees the same draws (the generator restarts from ``robustness.seed`` for
     each: common random numbers, so that two designs are compared under the same plants).
@@ -136,9 +148,9 @@ def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool
     out = {}
     for name, (family, raw) in subjects.items():
         problem = robustness_problem(spec, family, raw)
-        points = draw_points(spec.robustness["seed"], problem, draws)
+        points = report_points(spec, problem, draws)
         ev = Evaluator(problem, client, log, should_stop=should_stop)
-        ev.progress = (tqdm(total=draws, desc=f"robustness {name}", unit="eval")
+        ev.progress = (tqdm(total=len(points), desc=f"robustness {name}", unit="eval")
                        if progress else None)
         try:
             out[name] = ev.records(list(points))
@@ -245,6 +257,9 @@ def design_draws(spec, families: dict, client, log, draws: int, out,
                  should_stop=None) -> DesignDraws:
     """The :class:`DesignDraws` of a study's front designs (accurate master, seeded draws).
 
+    ``draws`` random draws, then the corner plants of ``robustness.corners``
+    (:func:`report_points`).
+
     A design's draws are those of its knee scenario
     (:func:`orchestrator.study.knees.knee_scenario`, not written): the same plants, master
     and evaluation path as the robustness table, so a design drawn there is in the log.
@@ -265,12 +280,12 @@ def design_draws(spec, families: dict, client, log, draws: int, out,
             fam = families[family]
             problem = robustness_problem(spec, fam, knee_scenario(spec, fam, rec, out))
             evaluators[rec["key"]] = (Evaluator(problem, client, log, should_stop=should_stop),
-                                      draw_points(spec.robustness["seed"], problem, draws))
+                                      report_points(spec, problem, draws))
         ev, points = evaluators[rec["key"]]
         return ev.records([points[i] for i in indices])
 
     batch = 1 if client is None else max(1, sum(client.nthreads().values()))
-    return DesignDraws(draws, run, batch)
+    return DesignDraws(draws + len(spec.robustness.get("corners") or []), run, batch)
 
 
 def plot_robustness(results: dict, knees: dict, path) -> None:

@@ -34,7 +34,7 @@ MODAL_PEAK, TORQUE = "q1_peak", "peak_torque"
 
 SEARCH_DEFAULTS = {"method": "NSGA-II", "population": 16, "generations": 10, "seed": 1,
                    "convergence": {"tolerance": 0.005, "window": 3}}
-ROBUSTNESS_DEFAULTS = {"draws": 0, "spread": 0.1, "seed": 1,
+ROBUSTNESS_DEFAULTS = {"draws": 0, "spread": 0.1, "seed": 1, "corners": [],
                        "parameters": ["beam.EI", "beam.rho", "drive.Kt", "drive.Ra",
                                       "drive.Kb", "drive.Im"]}
 ACCURATE_DEFAULT = {"coupling": {"algorithm": "model-exchange",
@@ -469,6 +469,20 @@ def robustness_values(scenario: Scenario, refs) -> tuple[dict, list]:
     return values, problems
 
 
+def _corners(given: list, robustness: dict, path: str, problems: list) -> list[dict]:
+    """Corner plants ``given`` (at ``path``), each parameter checked to be one drawn."""
+    corners = [dict(c) for c in given]
+    for i, corner in enumerate(corners):
+        for ref in corner:
+            if ref not in robustness["parameters"]:
+                problems.append(Problem(
+                    f"{path}[{i}].{ref}",
+                    f"expected one of study.robustness.parameters "
+                    f"({', '.join(robustness['parameters'])}): a corner plant sets parameters "
+                    f"at an end of the spread the draws are taken from, but found {ref!r}"))
+    return corners
+
+
 def _robust_settling(families: list, study: dict, robustness: dict, problems: list) -> list:
     """The families with their ``robust_settling`` resolved (its seed filled in, checked)."""
     out = []
@@ -482,16 +496,8 @@ def _robust_settling(families: list, study: dict, robustness: dict, problems: li
                     f"expected a seed other than study.robustness.seed ({seed}): the report's "
                     f"draws check the designs this search finds, and with the same seed they "
                     f"would be the plants it was told"))
-            corners = [dict(c) for c in given.get("corners", [])]
-            for i, corner in enumerate(corners):
-                for ref in corner:
-                    if ref not in robustness["parameters"]:
-                        problems.append(Problem(
-                            f"$.study.families.{fam.name}.robust_settling.corners[{i}].{ref}",
-                            f"expected one of study.robustness.parameters "
-                            f"({', '.join(robustness['parameters'])}): a corner plant sets "
-                            f"parameters at an end of the spread the draws are taken from, "
-                            f"but found {ref!r}"))
+            corners = _corners(given.get("corners", []), robustness,
+                               f"$.study.families.{fam.name}.robust_settling.corners", problems)
             fam = replace(fam, robust={"draws": int(given["draws"]), "seed": seed,
                                        "corners": corners})
         out.append(fam)
@@ -538,6 +544,8 @@ def study_spec(scenario: Scenario) -> StudySpec:
     search = dict(SEARCH_DEFAULTS, **study.get("search", {}))
     search["convergence"] = dict(SEARCH_DEFAULTS["convergence"], **search["convergence"])
     robustness = dict(ROBUSTNESS_DEFAULTS, **study.get("robustness", {}))
+    robustness["corners"] = _corners(robustness["corners"], robustness,
+                                     "$.study.robustness.corners", problems)
     families = _robust_settling(families, study, robustness, problems)
     if problems:
         raise ScenarioError(scenario.source, list(dict.fromkeys(problems)))
