@@ -49,6 +49,7 @@ def tiny(tmp_path, families=("regulator", "hyperbolic"), cosim=False) -> Path:
     st["evaluation"] = {"stop": 4.0, "step": 0.002, "coupling": COSIM}
     st["search"] = {"population": 4, "generations": 1, "seed": 3}
     st["robustness"]["draws"] = 0  # --robustness N asks for them
+    st["robustness"].pop("corners", None)  # the tests that check corners name their own
     for c in st["constraints"]:  # a tiny search is far from the shipped bounds: widen them
         if c["type"] == "tip_deflection":
             c["fraction"] = 0.9
@@ -92,13 +93,13 @@ def test_shipped_two_beam_and_dc_studies_resolve():
                                                    "hyperbolic_convex", "freeform_convex",
                                                    *robust]
         # the DC drive's free-form gear is searched a second time for robust settling, with
-        # random draws other than the report's and the beam's two frequency corners, which the
-        # report's draws end with too
+        # random draws other than the report's and the beam's two frequency corners, which
+        # every shipped study's report draws end with too
         freq = [{"beam.EI": "low", "beam.rho": "high"}, {"beam.EI": "high", "beam.rho": "low"}]
         assert [f.robust for f in spec.families if f.robust] == (
             [{"draws": 4, "seed": 2, "corners": freq}] if dc_only else [])
         assert spec.robustness["seed"] != 2
-        assert spec.robustness["corners"] == (freq if dc_only else [])
+        assert spec.robustness["corners"] == freq
         # the free-ratio circular baseline varies every drive's step-down box; on the DC drive
         # its LQR is designed on the drive plant at that ratio
         ratio = next(f for f in spec.families if f.name == "shaping_ratio").problem
