@@ -32,7 +32,7 @@ nominally with the accurate master; its nominal front is what the nominal tables
 from __future__ import annotations
 
 from ..design.optimizer import Evaluator
-from .robustness import corner_points, draw_points, draw_settling, robustness_problem
+from .robustness import draw_settling, plant_points, robustness_problem
 from .search import objectives_of
 from .section import TIP_SETTLING
 
@@ -124,8 +124,8 @@ class SearchDraws:
                                      evaluation=self.evaluation or {})
         ev = Evaluator(problem, self.client, self.log, progress=progress,
                        should_stop=self.should_stop, log_only=self.log_only)
-        points = [*draw_points(self.seed, problem, self.draws),
-                  *corner_points(problem, self.corners, float(self.spec.robustness["spread"]))]
+        points = list(plant_points(self.seed, problem, self.draws, self.corners,
+                                   self.spec.robustness["spread"]))
         draws = ev.records(points)
         self.runs += len(draws)
         times = [draw_settling(d) for d in draws]

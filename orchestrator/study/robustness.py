@@ -25,8 +25,9 @@ from .fronts import save_axes
 from .search import objectives_of
 from .section import accurate_evaluation, robustness_values, study_objective
 
-__all__ = ["robustness_problem", "draw_points", "corner_points", "report_points", "draw_settling",
-           "run_robustness", "summary", "DesignDraws", "design_draws", "plot_robustness"]
+__all__ = ["robustness_problem", "draw_points", "corner_points", "plant_points",
+           "report_points", "draw_settling", "run_robustness", "summary", "DesignDraws",
+           "design_draws", "plot_robustness"]
 
 
 def robustness_problem(spec, family, knee_raw: dict, evaluation: dict | None = None):
@@ -113,16 +114,22 @@ def corner_points(problem, corners, spread: float) -> np.ndarray:
     return np.clip(out, 0.0, 1.0)
 
 
+def plant_points(seed: int, problem, draws: int, corners, spread: float) -> np.ndarray:
+    """``draws`` random points of ``seed`` (:func:`draw_points`), then the ``corners``.
+
+    A design's draw ``i < draws`` is the same plant whether corners are given or not.
+    """
+    return np.vstack([draw_points(seed, problem, draws),
+                      corner_points(problem, corners or [], float(spread))])
+
+
 def report_points(spec, problem, draws: int) -> np.ndarray:
     """The points of the report's draws of a design: ``draws`` random, then the corners.
 
-    The random draws are :func:`draw_points` of ``robustness.seed``; the corner plants
-    (``robustness.corners``, :func:`corner_points`) follow them, so a design's draw ``i <
-    draws`` is the same plant whether corners are given or not.
+    :func:`plant_points` of ``robustness.seed`` and ``robustness.corners``.
     """
     rob = spec.robustness
-    return np.vstack([draw_points(rob["seed"], problem, draws),
-                      corner_points(problem, rob.get("corners") or [], float(rob["spread"]))])
+    return plant_points(rob["seed"], problem, draws, rob.get("corners"), rob["spread"])
 
 
 def run_robustness(spec, subjects: dict, client, log, draws: int, progress: bool = True,
