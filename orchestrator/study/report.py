@@ -140,11 +140,12 @@ def _robust_searches(fams) -> list[str]:
         return []
     lines = ["Searched for robust settling (`robust_settling`): NSGA-II was told each "
              "design's nominal peak and its latest tip settling time over the nominal plant and "
-             "its own seeded draws of the plant (the search's master), and a design with an "
-             "infeasible draw is infeasible; the hypervolume above is of that front. Its designs "
-             "non-dominated on those told values, each re-simulated nominally, are the family's "
-             "candidates in the settled-in-every-draw answer, whose draws (another seed) check "
-             "them out of sample; the tables of nominal values show their nominal front.", "",
+             "its own seeded draws of the plant and its corner plants, if any (the search's "
+             "master), and a design with an infeasible draw is infeasible; the hypervolume above "
+             "is of that front. Its designs non-dominated on those told values, each "
+             "re-simulated nominally, are the family's candidates in the settled-in-every-draw "
+             "answer, whose random draws (another seed) check them out of sample; the tables of "
+             "nominal values show their nominal front.", "",
              "| family | draws per design | seed | corner plants | draws run | candidates |",
              "|---|---|---|---|---|---|"]
     for fam, r in used.items():
