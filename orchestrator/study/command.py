@@ -88,7 +88,8 @@ def _parser() -> argparse.ArgumentParser:
                         "simulated accurately. A report of a study stopped partway")
     p.add_argument("--robustness", type=int, metavar="N",
                    help="re-simulate each knee, and each design the answer compares, under N "
-                        "seeded parameter draws (default: study.robustness.draws)")
+                        "seeded parameter draws (default: study.robustness.draws), then the "
+                        "corner plants of study.robustness.corners")
     p.add_argument("--population", type=int, metavar="N", help="override search.population")
     p.add_argument("--generations", type=int, metavar="N",
                    help="override search.generations (the cap; the convergence rule may stop "
