@@ -426,6 +426,42 @@ def test_cache_and_resume_never_simulate_a_design_twice(fmu_env, tmp_path, built
     assert (out / "fig6_slew.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_the_key_leaves_out_names_and_paths_and_a_log_keyed_with_them_is_found(
+        fmu_env, tmp_path, built_fmus):
+    """The cache key does not change with the scenario's name, description or output
+    directory (a moved log, a renamed study file), but does with the physics; a record logged
+    under the key that held them (``legacy_key``) is still found, and a new one is logged
+    under the key."""
+    raw = small_raw(tmp_path)
+    p = problem_of(raw, built_fmus, tmp_path)
+    h = fmu_hashes(p.evaluation)
+    x0 = p.x0()
+    task = make_task(p, p.parameters(p.design(x0)), h)
+    moved = dict(copy.deepcopy(raw), name="renamed", description="another text",
+                 output_dir=str(tmp_path / "elsewhere"))
+    again = make_task(problem_of(moved, built_fmus, tmp_path), p.parameters(p.design(x0)), h)
+    assert again["key"] == task["key"]
+    assert len({task["key"], task["legacy_key"], again["legacy_key"]}) == 3
+    stiffer = copy.deepcopy(raw)
+    stiffer["instances"]["beam"].setdefault("parameters", {})["EI"] = 1.5
+    assert make_task(problem_of(stiffer, built_fmus, tmp_path), p.parameters(p.design(x0)),
+                     h)["key"] != task["key"]
+    rec = run_evaluation(task)
+    log = EvaluationLog.open(tmp_path / "e.jsonl", resume=False)
+    log.append({**rec, "key": task["legacy_key"]})  # as an earlier version logged it
+    try:
+        [found] = Evaluator(p, None, log, log_only=True).records([x0])  # not re-simulated
+        assert found["key"] == task["legacy_key"] and found["objective"] == rec["objective"]
+        other = np.asarray(x0) * 0.9
+        ev = Evaluator(p, None, log)
+        [new] = ev.records([other])
+        assert ev.new == 1 and new["key"] == make_task(p, p.parameters(p.design(other)),
+                                                       h)["key"]
+        assert [r["key"] for r in log.records] == [task["legacy_key"], new["key"]]
+    finally:
+        log.close()
+
+
 def test_log_is_locked_and_a_torn_last_line_is_dropped(tmp_path):
     from orchestrator.errors import LogError
 

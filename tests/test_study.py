@@ -6,6 +6,7 @@ seconds; they check the path, not the physics."""
 
 import copy
 import json
+import shutil
 import os
 import signal
 import subprocess
@@ -279,6 +280,42 @@ def test_a_family_added_on_resume_reuses_the_others_log(tmp_path):
     assert study_main([str(changed), "--resume"] + args) == 2
 
 
+def test_resume_takes_a_log_of_this_study_whatever_its_names_and_refuses_another(tmp_path):
+    """The fingerprint leaves out the names and descriptions (a log of the study under
+    another name or description is its log, as are logs fingerprinted with them before), but
+    not the physics, objectives or constraints."""
+    from orchestrator.study.command import _check_resume, _fingerprint, _Refused
+
+    raw = json.loads(SHIPPED.read_text())
+
+    def spec_of(change=None):
+        data = copy.deepcopy(raw)
+        if change:
+            change(data)
+        return study_spec(parse_scenario(data, SHIPPED))
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "evaluations.jsonl").write_text('{"key": "a", "objective": 1.0}\n')
+    for stored in (_fingerprint(spec_of()), _fingerprint(spec_of(), legacy=True)):
+        (out / "study.json").write_text(json.dumps({"fingerprint": stored, "runs": []}))
+
+        def renamed(d):
+            d.update(name="another", description="another text")
+            d["study"]["description"] = "another question"
+
+        assert _check_resume(out, spec_of(), True) == []
+        if stored == _fingerprint(spec_of()):
+            assert _check_resume(out, spec_of(renamed), True) == []
+
+        def stiffer(d):
+            d["study"]["constraints"][0]["fraction"] = 0.05
+
+        with pytest.raises(_Refused, match="belongs to another study"):
+            _check_resume(out, spec_of(stiffer), True)
+    assert _fingerprint(spec_of()) != _fingerprint(spec_of(), legacy=True)
+
+
 def test_replay_only_needs_resume(tmp_path, capsys):
     out = tmp_path / "o"
     assert study_main([str(tiny(tmp_path)), "--out", str(out), "--replay-only"]) == 2
@@ -502,3 +539,13 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
     # the report's draws: its 2 random draws, then the stiff beam (robustness.corners)
     assert result["robustness"] and all(r["draws"] == 3 for r in result["robustness"].values())
     assert "then the 1 corner plant beam.EI high" in report
+    # the log moved to another directory and resumed by a renamed copy of the study file:
+    # every evaluation is found (a draw's knee scenario names both), none is simulated again
+    moved, renamed = tmp_path / "moved", tmp_path / "renamed_study.json"
+    shutil.copytree(out, moved)
+    renamed.write_text(path.read_text())
+    before = (moved / "evaluations.jsonl").read_text()
+    assert study_main([str(renamed), "--out", str(moved), "--workers", "0", "--no-progress",
+                       "--robustness", "2", "--resume"]) == 0
+    assert (moved / "evaluations.jsonl").read_text() == before
+    assert json.loads((moved / "study.json").read_text())["robustness"] == result["robustness"]

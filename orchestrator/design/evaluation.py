@@ -66,7 +66,7 @@ from ..fmu.slave import FmuUnit, InstancePool, ModelExchangeUnit
 from ..scenario import ScenarioError, parse_scenario
 from .problem import constraint_names, files_resolver
 
-__all__ = ["BLOW_UP", "FEASIBILITY_TOLERANCE", "make_task", "task_key", "evaluate",
+__all__ = ["BLOW_UP", "FEASIBILITY_TOLERANCE", "UNKEYED", "make_task", "task_key", "evaluate",
            "objective_terms", "constraint_values", "static_constraints", "judge"]
 
 BLOW_UP = 1e6
@@ -95,12 +95,22 @@ def task_key(fmu_hashes: dict, evaluation_raw: dict, metrics: dict, parameters: 
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
+UNKEYED = ("name", "description", "output_dir")
+"""Top-level scenario fields that no result depends on, left out of the key."""
+
+
 def make_task(problem, parameters: dict, fmu_hashes: dict, refused: str | None = None) -> dict:
     """The picklable task of one evaluation of ``problem`` at ``parameters``.
 
     ``refused`` is why the design cannot be simulated (its LQR design failed): the task then
     carries the design variables as ``parameters`` and :func:`evaluate` records the failure
     without simulating.
+
+    The ``key`` depends neither on where the FMU files are nor on the :data:`UNKEYED` fields,
+    so an evaluation is found again in a log that was moved, or by a study file that was
+    renamed. Logs written before that keyed those fields: where the key differs from the one
+    such a log holds, the task also carries it as ``legacy_key``
+    (:meth:`~orchestrator.design.optimizer.Evaluator.keyed` looks both up).
     """
     ev = problem.evaluation
     metrics = {"objective": list(problem.objective), "constraints": list(problem.constraints)}
@@ -108,9 +118,14 @@ def make_task(problem, parameters: dict, fmu_hashes: dict, refused: str | None =
     portable = copy.deepcopy(raw)  # the key does not depend on where the FMU files are
     for inst in portable["instances"].values():
         inst["fmu"] = ""
-    return {"key": task_key(fmu_hashes, portable, metrics, parameters), "raw": raw,
+    legacy = task_key(fmu_hashes, portable, metrics, parameters)
+    for name in UNKEYED:
+        portable.pop(name, None)
+    key = task_key(fmu_hashes, portable, metrics, parameters)
+    return {"key": key, "raw": raw,
             "fmu_files": dict(problem.fmu_files), "source": str(ev.source),
             "parameters": dict(parameters), "fmu_hashes": fmu_hashes, **metrics,
+            **({} if legacy == key else {"legacy_key": legacy}),
             **({} if refused is None else {"refused": refused})}
 
 

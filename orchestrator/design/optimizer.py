@@ -194,8 +194,21 @@ class Evaluator:
         try:
             parameters = self.problem.parameters(design)
         except RegulatorDesignError as exc:  # a failed design, keyed on its variables
-            return make_task(self.problem, design, self.hashes, refused=str(exc))
-        return make_task(self.problem, parameters, self.hashes)
+            return self.keyed(make_task(self.problem, design, self.hashes, refused=str(exc)))
+        return self.keyed(make_task(self.problem, parameters, self.hashes))
+
+    def keyed(self, task: dict) -> dict:
+        """``task`` under the key its evaluation has in the log.
+
+        That is its ``legacy_key`` when only that is logged (a log written before the key
+        left out the scenario's name, description and output directory:
+        :func:`~orchestrator.design.evaluation.make_task`), else its key; a new evaluation is
+        logged under the key.
+        """
+        legacy = task.pop("legacy_key", None)
+        if legacy is not None and task["key"] not in self.cache and legacy in self.cache:
+            task["key"] = legacy
+        return task
 
     def records(self, points) -> list[dict]:
         """Records of ``points`` (search coordinates), evaluating the uncached in parallel."""

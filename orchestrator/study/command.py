@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from ..design import cluster, optimizer
+from ..design.evaluation import UNKEYED
 from ..design.evaluation_log import EvaluationLog
 from ..design.optimizer import Evaluator
 from ..errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, EvaluationError, LogError
@@ -157,7 +158,7 @@ _UNFINGERPRINTED = ("search", "robustness", "comparison", "families")
 the families (one may be added, or its box widened, without searching the others again)."""
 
 
-def _fingerprint(spec) -> str:
+def _fingerprint(spec, legacy: bool = False) -> str:
     """What makes a log this study's: the scenario and its study section, but for the budget.
 
     The log is a cache of evaluations keyed by everything they depend on (the FMUs' sha256,
@@ -167,11 +168,15 @@ def _fingerprint(spec) -> str:
     key), the comparison's settling times, and the families (a new family, or a family's
     changed box, asks for designs the log does not hold, which are simulated; the others'
     are served from the log). What every family shares (the scenario, objectives,
-    constraints, regulator, evaluation and accurate masters) is fingerprinted.
+    constraints, regulator, evaluation and accurate masters) is fingerprinted; the names and
+    descriptions are not (no result depends on them, nor on the evaluations' keys:
+    :data:`~orchestrator.design.evaluation.UNKEYED`). ``legacy`` is the fingerprint of the
+    logs written before 2026-12-24, which held them: ``--resume`` accepts either.
     """
-    raw = {k: v for k, v in spec.scenario.raw.items() if k not in ("output_dir", "study")}
+    unkept = ("output_dir", "study") if legacy else UNKEYED + ("study",)
+    raw = {k: v for k, v in spec.scenario.raw.items() if k not in unkept}
     raw["study"] = {k: v for k, v in spec.scenario.raw["study"].items()
-                    if k not in _UNFINGERPRINTED}
+                    if k not in _UNFINGERPRINTED and (legacy or k != "description")}
     blob = json.dumps(raw, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
 
@@ -187,7 +192,7 @@ def _check_resume(out: Path, spec, resume: bool) -> list:
         raise _Refused(f"{_PROG}: {out}: --resume: study.json is missing or unreadable, so "
                        f"the log there cannot be verified to be this study's; choose another "
                        f"--out") from None
-    if theirs.get("fingerprint") != _fingerprint(spec):
+    if theirs.get("fingerprint") not in (_fingerprint(spec), _fingerprint(spec, legacy=True)):
         raise _Refused(f"{_PROG}: {out}: --resume: the log there belongs to another study "
                        f"(another scenario or study section); choose another --out")
     report = out / "report.md"

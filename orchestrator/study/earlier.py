@@ -52,7 +52,8 @@ def logged_designs(family, evaluator, records) -> list[dict]:
         if not all(v.holds(design[v.name]) for v in problem.variables):
             continue
         try:
-            key = make_task(problem, problem.parameters(design), evaluator.hashes)["key"]
+            key = evaluator.keyed(make_task(problem, problem.parameters(design),
+                                            evaluator.hashes))["key"]
         except RegulatorDesignError:
             continue
         if key != rec["key"]:
