@@ -6,8 +6,8 @@ seconds; they check the path, not the physics."""
 
 import copy
 import json
-import shutil
 import os
+import shutil
 import signal
 import subprocess
 import sys
