@@ -88,17 +88,16 @@ def test_shipped_two_beam_and_dc_studies_resolve():
         path = ROOT / "scenarios" / f"{name}.json"
         spec = study_spec(parse_scenario(json.loads(path.read_text()), path))
         dc_only = ["regulator_drive"] if len(drives) == 1 else []
-        robust = ["freeform_convex_robust"] if dc_only else []
         assert [f.name for f in spec.families] == ["regulator", *dc_only, "shaping",
                                                    "shaping_ratio", "hyperbolic",
                                                    "hyperbolic_convex", "freeform_convex",
-                                                   *robust]
-        # the DC drive's free-form gear is searched a second time for robust settling, with
-        # random draws other than the report's and the beam's two frequency corners, which
-        # every shipped study's report draws end with too
+                                                   "freeform_convex_robust"]
+        # the free-form gear is searched a second time for robust settling, with random
+        # draws other than the report's and the beam's two frequency corners, which every
+        # shipped study's report draws end with too
         freq = [{"beam.EI": "low", "beam.rho": "high"}, {"beam.EI": "high", "beam.rho": "low"}]
-        assert [f.robust for f in spec.families if f.robust] == (
-            [{"draws": 4, "seed": 2, "corners": freq}] if dc_only else [])
+        assert [f.robust for f in spec.families if f.robust] == [
+            {"draws": 4, "seed": 2, "corners": freq}]
         assert spec.robustness["seed"] != 2
         assert spec.robustness["corners"] == freq
         # the free-ratio circular baseline varies every drive's step-down box; on the DC drive
@@ -107,7 +106,8 @@ def test_shipped_two_beam_and_dc_studies_resolve():
         assert {f"{d}.Np" for d in drives} <= set(ratio.names)
         plant = ratio.regulator.get("plant", "unit_torque")
         assert plant == ("drive" if dc_only else "unit_torque")
-        free = spec.families[-1]
+        free = spec.families[-2]
+        assert free.name == "freeform_convex"
         assert len(free.monotone) == len(drives)  # one knot sequence per drive
         assert {f"convex:{d}" for d in drives} <= set(free.problem.constraint_names())
         for fam in spec.families:  # the search and the re-simulation by model exchange
