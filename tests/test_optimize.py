@@ -487,6 +487,11 @@ def test_resume_refuses_the_log_of_another_problem(fmu_env, tmp_path, built_fmus
     out = tmp_path / "run"
     args = ["optimize", "--out", str(out), "--workers", "0", "--no-progress", "--no-report"]
     main(args + [str(write(tmp_path, raw))])
+    capsys.readouterr()
+    # the same problem under another name, description and output directory is this log's
+    renamed = dict(copy.deepcopy(raw), name="renamed", description="another text",
+                   output_dir=str(tmp_path / "elsewhere"))
+    assert main(args + [str(write(tmp_path, renamed, "renamed.json")), "--resume"]) == 0
     raw["optimize"]["variables"][0]["upper"] = -0.3
     assert main(args + [str(write(tmp_path, raw, "other.json")), "--resume"]) == 2
     assert "another problem" in capsys.readouterr().err

@@ -54,6 +54,7 @@ from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
 from . import cluster, optimizer
+from .evaluation import UNKEYED
 from .evaluation_log import EvaluationLog
 from .problem import design_problem, resolved_raw
 from .report import optimized_scenario, simulate_case, write_report
@@ -125,8 +126,19 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _fingerprint(problem) -> dict:
-    blob = json.dumps({"evaluation": problem.evaluation.raw,
+def _fingerprint(problem, legacy: bool = False) -> dict:
+    """What makes a log this problem's (``problem.json``).
+
+    Its evaluation scenario, variables, objective, constraints and regulator, but not the
+    scenario's name, description or output directory
+    (:data:`~orchestrator.design.evaluation.UNKEYED`, which the evaluations' keys leave out
+    too); ``legacy`` is the fingerprint of the logs written before 2026-12-24, which held
+    them (``--resume`` accepts either).
+    """
+    evaluation = problem.evaluation.raw
+    if not legacy:
+        evaluation = {k: v for k, v in evaluation.items() if k not in UNKEYED}
+    blob = json.dumps({"evaluation": evaluation,
                        "variables": [dataclasses.asdict(v) for v in problem.variables],
                        "objective": list(problem.objective),
                        "constraints": list(problem.constraints),
@@ -163,7 +175,8 @@ def _fingerprint_mismatch(out: Path, problem) -> str | None:
     except (OSError, ValueError) as exc:
         return (f"{out}: --resume: {path.name} cannot be read ({exc}), so the log there "
                 f"cannot be verified to be this problem's; choose another --out")
-    if not isinstance(theirs, dict) or theirs.get("sha256") != _fingerprint(problem)["sha256"]:
+    known = {_fingerprint(problem)["sha256"], _fingerprint(problem, legacy=True)["sha256"]}
+    if not isinstance(theirs, dict) or theirs.get("sha256") not in known:
         scenario = theirs.get("scenario") if isinstance(theirs, dict) else "?"
         return (f"{out}: --resume: the log there belongs to another problem "
                 f"({scenario}); choose another --out")
