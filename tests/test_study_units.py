@@ -603,6 +603,9 @@ def test_the_robust_answer_tries_each_front_for_the_designs_settled_in_every_dra
     assert row["circular"]["draws"]["settling_times"][-1] == pytest.approx(3.8)
     assert row["circular"]["draws"]["draws"] == 4  # a pick's summary has every draw
     assert row["gain"] == pytest.approx(0.06 / 0.05 - 1)
+    # the most a gear search could gain: the gear's nominal best settled by 4 s (g8, 0.04 m;
+    # "hyp" is not convex) against the circular pick, never above the gear pick's gain
+    assert row["ceiling"] == pytest.approx(0.04 / 0.05 - 1) and row["ceiling"] <= row["gain"]
     # tried in order of rising peak: g8 to g4 and c6, c5; never the other kinds' designs
     # ("reg" is not tried: its nominal best is above shaping's pick)
     assert row["drawn"] == len({k for _, k, _ in calls}) == 7
@@ -614,8 +617,10 @@ def test_the_robust_answer_tries_each_front_for_the_designs_settled_in_every_dra
     fronts["conv"] = [rec("gx", 0.01, 2.0)]
     [row] = robust_answer(fronts, kinds, [4.0], draws)
     assert row["convex"] is None and row["gain"] is None and row["circular"]["key"] == "c5"
+    assert row["ceiling"] == pytest.approx(0.01 / 0.05 - 1)  # gx settles nominally
     [row] = robust_answer(fronts, kinds, [1.0], draws)
     assert row["circular"] is None and row["drawn"] == 0 and row["draw_runs"] == 0
+    assert row["ceiling"] is None
 
 
 def test_the_robust_answer_finds_the_pick_where_the_latest_draw_does_not_rise_along_the_front():
@@ -669,6 +674,13 @@ def test_the_report_states_the_answer_settled_in_every_draw():
     assert ("- Settled by then in every draw, a convex noncircular gear has the smaller "
             "nominal peak at: 4, 5 s (of 4, 5 s); its peak range stays below the circular "
             "one's at: 4, 5 s.") in text
+    # the ceiling: the gear's nominal best by then (g2 0.042 m at 3.5 s, g4 0.034 m at 4 s)
+    # against the circular pick (0.066 and 0.058 m)
+    assert [r["ceiling"] for r in rows[:2]] == pytest.approx([0.042 / 0.066 - 1,
+                                                              0.034 / 0.058 - 1])
+    assert ("whatever its search (its smallest nominal peak settled by then nominally, "
+            "against the circular pick") in text
+    assert f"): 3.5 s -36 %, 4 s -41 %, 5 s {100 * rows[2]['ceiling']:+.0f} %." in text
     assert _settled({"robust_answer": []}) == []
 
 

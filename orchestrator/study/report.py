@@ -364,6 +364,15 @@ def _settled(summary) -> list[str]:
                       f"(of {compared} s); "
                       f"its peak range stays below the circular one's at: "
                       f"{', '.join(held) + ' s' if held else 'none'}."]
+    ceilings = [f"{r['settling']:g} s {100 * r['ceiling']:+.0f} %" for r in rows
+                if r.get("ceiling") is not None]
+    if ceilings:
+        lines += [f"- The most a convex gear could gain against these circular picks, whatever "
+                  f"its search (its smallest nominal peak settled by then nominally, against "
+                  f"the circular pick: a design settled in every draw has settled nominally, "
+                  f"so a search for robust settling cannot pick a gear below its nominal "
+                  f"front, only as far down as it; as converged as the fronts are): "
+                  f"{', '.join(ceilings)}."]
     return lines + [""]
 
 

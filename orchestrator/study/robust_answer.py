@@ -86,7 +86,12 @@ def robust_answer(fronts: dict, kinds: dict, limits, draws) -> list[dict]:
         ``key``, ``tip_peak`` (nominal) and ``draws`` (the summary); ``gain`` (the convex
         design's nominal peak relative to the circular one's, minus 1); ``drawn``: how many
         designs were tried for this time; ``draw_runs``: the draws this time asked for that no
-        earlier one had (simulated, or read from the evaluation log).
+        earlier one had (simulated, or read from the evaluation log); ``ceiling``: the
+        smallest nominal peak of the convex designs settled by then nominally, relative to
+        the circular pick's, minus 1 (None without either). A design settled by then in
+        every draw has settled by then nominally, so no convex pick, whatever search found
+        it (one for robust settling included), has a ``gain`` below the ``ceiling`` of the
+        fronts it was searched against.
     """
     out = []
     for lim in limits:
@@ -100,6 +105,10 @@ def robust_answer(fronts: dict, kinds: dict, limits, draws) -> list[dict]:
         circ, conv = row["circular"], row["convex"]
         row["gain"] = (None if circ is None or conv is None
                        else conv["tip_peak"] / circ["tip_peak"] - 1.0)
+        nominal = [best_at(fronts[f], lim) for f in fronts if kinds.get(f) == CONVEX]
+        nominal = [objectives_of(r)[0] for r in nominal if r is not None]
+        row["ceiling"] = (None if circ is None or not nominal
+                          else min(nominal) / circ["tip_peak"] - 1.0)
         row["drawn"], row["draw_runs"] = len(checked), draws.runs - runs
         out.append(row)
     return out
