@@ -54,7 +54,7 @@ from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
 from . import cluster, optimizer
-from .evaluation import UNKEYED
+from .evaluation import unkeyed
 from .evaluation_log import EvaluationLog
 from .problem import design_problem, resolved_raw
 from .report import optimized_scenario, simulate_case, write_report
@@ -135,9 +135,7 @@ def _fingerprint(problem, legacy: bool = False) -> dict:
     too); ``legacy`` is the fingerprint of the logs written before 2026-12-24, which held
     them (``--resume`` accepts either).
     """
-    evaluation = problem.evaluation.raw
-    if not legacy:
-        evaluation = {k: v for k, v in evaluation.items() if k not in UNKEYED}
+    evaluation = problem.evaluation.raw if legacy else unkeyed(problem.evaluation.raw)
     blob = json.dumps({"evaluation": evaluation,
                        "variables": [dataclasses.asdict(v) for v in problem.variables],
                        "objective": list(problem.objective),

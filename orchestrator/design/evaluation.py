@@ -66,8 +66,8 @@ from ..fmu.slave import FmuUnit, InstancePool, ModelExchangeUnit
 from ..scenario import ScenarioError, parse_scenario
 from .problem import constraint_names, files_resolver
 
-__all__ = ["BLOW_UP", "FEASIBILITY_TOLERANCE", "UNKEYED", "make_task", "task_key", "evaluate",
-           "objective_terms", "constraint_values", "static_constraints", "judge"]
+__all__ = ["BLOW_UP", "FEASIBILITY_TOLERANCE", "UNKEYED", "unkeyed", "make_task", "task_key",
+           "evaluate", "objective_terms", "constraint_values", "static_constraints", "judge"]
 
 BLOW_UP = 1e6
 """A recorded signal larger than this in magnitude marks the run as diverged."""
@@ -99,6 +99,15 @@ UNKEYED = ("name", "description", "output_dir")
 """Top-level scenario fields that no result depends on, left out of the key."""
 
 
+def unkeyed(raw: dict) -> dict:
+    """``raw`` (a scenario's JSON) without the :data:`UNKEYED` fields (a shallow copy).
+
+    What the evaluations' keys and the logs' fingerprints (``orchestrate optimize`` and
+    ``orchestrate study``) are made of.
+    """
+    return {k: v for k, v in raw.items() if k not in UNKEYED}
+
+
 def make_task(problem, parameters: dict, fmu_hashes: dict, refused: str | None = None) -> dict:
     """The picklable task of one evaluation of ``problem`` at ``parameters``.
 
@@ -119,9 +128,7 @@ def make_task(problem, parameters: dict, fmu_hashes: dict, refused: str | None =
     for inst in portable["instances"].values():
         inst["fmu"] = ""
     legacy = task_key(fmu_hashes, portable, metrics, parameters)
-    for name in UNKEYED:
-        portable.pop(name, None)
-    key = task_key(fmu_hashes, portable, metrics, parameters)
+    key = task_key(fmu_hashes, unkeyed(portable), metrics, parameters)
     return {"key": key, "raw": raw,
             "fmu_files": dict(problem.fmu_files), "source": str(ev.source),
             "parameters": dict(parameters), "fmu_hashes": fmu_hashes, **metrics,

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from ..design import cluster, optimizer
-from ..design.evaluation import UNKEYED
+from ..design.evaluation import unkeyed
 from ..design.evaluation_log import EvaluationLog
 from ..design.optimizer import Evaluator
 from ..errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, EvaluationError, LogError
@@ -173,8 +173,8 @@ def _fingerprint(spec, legacy: bool = False) -> str:
     :data:`~orchestrator.design.evaluation.UNKEYED`). ``legacy`` is the fingerprint of the
     logs written before 2026-12-24, which held them: ``--resume`` accepts either.
     """
-    unkept = ("output_dir", "study") if legacy else UNKEYED + ("study",)
-    raw = {k: v for k, v in spec.scenario.raw.items() if k not in unkept}
+    scenario = spec.scenario.raw if legacy else unkeyed(spec.scenario.raw)
+    raw = {k: v for k, v in scenario.items() if k not in ("output_dir", "study")}
     raw["study"] = {k: v for k, v in spec.scenario.raw["study"].items()
                     if k not in _UNFINGERPRINTED and (legacy or k != "description")}
     blob = json.dumps(raw, sort_keys=True, default=str)
