@@ -134,6 +134,12 @@ def _syntax(d, tmp):
     return text.replace('"description": "test scenario",', '"description": "test scenario"')
 
 
+def _cut_short(d, tmp):
+    """The file ends (with a newline) inside the top-level object: the error lies past the
+    last line."""
+    return json.dumps(d, indent=2).splitlines()[0] + ' "name": "x"\n'
+
+
 def _duplicate(d, tmp):
     text = json.dumps(d, indent=2)
     return text.replace('"instances": {', '"instances": {"beam": {"fmu": "FlexBeam"},', 1)
@@ -169,6 +175,8 @@ def _counter_param(name, value):
 BAD = [
     pytest.param(_syntax, "$", r"invalid JSON at line \d+, column \d+: expected ',' delimiter",
                  id="json-syntax"),
+    pytest.param(_cut_short, "$", r"invalid JSON at line 2, column 1: expected ',' delimiter "
+                 r"but found the end of the file", id="json-cut-short"),
     pytest.param(_duplicate, "$.instances.beam", "duplicate key 'beam'", id="duplicate-key"),
     pytest.param(_set("experiment", "step", value=float("nan")), "$.experiment.step",
                  "expected a finite number but found NaN", id="nan-number"),

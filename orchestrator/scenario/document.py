@@ -124,7 +124,8 @@ def load_schema() -> dict:
 
 def syntax_message(exc: json.JSONDecodeError) -> str:
     """A JSON syntax error in our words (line, column, what was expected and found)."""
-    line = exc.doc.splitlines()[exc.lineno - 1] if exc.doc.splitlines() else ""
+    lines = exc.doc.splitlines()  # a file cut short after a newline ends past its last line
+    line = lines[exc.lineno - 1] if exc.lineno <= len(lines) else ""
     rest = line[exc.colno - 1:].strip()
     if rest:
         found = repr(rest if len(rest) <= 30 else rest[:27] + "...")
