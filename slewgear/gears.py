@@ -20,6 +20,7 @@ get the input angle by quadrature.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -424,7 +425,30 @@ class FreeformGear(GearLaw):
         self._log = PchipInterpolator(self.angles, np.log(values))
         self._d1 = self._log.derivative(1)
         self._d2 = self._log.derivative(2)
+        # the pieces of log N_g as Python floats, for the scalar fast path
+        self._piece_x = self._log.x.tolist()
+        self._piece_c = self._log.c.T.tolist()
         self.validate()
+
+    def ratio_and_slope(self, theta2: float) -> tuple[float, float]:
+        """Scalar ``(N_g, dN_g/dtheta2)`` at one angle, with the range rule applied (fast path).
+
+        The PCHIP piece at ``theta2`` by Horner's rule on the spline's own coefficients: the
+        same polynomial the vectorised :meth:`ratio` evaluates, at about a tenth of the cost of
+        a scipy call for one point (a right-hand side asks for it per joint, thousands of
+        times per simulation).
+        """
+        t = float(theta2)
+        inside = 0.0 <= t <= self.theta_max
+        t = min(max(t, 0.0), self.theta_max)
+        x = self._piece_x
+        i = min(max(bisect.bisect_right(x, t) - 1, 0), len(x) - 2)
+        c3, c2, c1, c0 = self._piece_c[i]
+        h = t - x[i]
+        ratio = math.exp(((c3 * h + c2) * h + c1) * h + c0)
+        if not inside:
+            return ratio, 0.0
+        return ratio, ratio * ((3.0 * c3 * h + 2.0 * c2) * h + c1)
 
     def _ratio(self, theta):
         return np.exp(self._log(theta))[()]

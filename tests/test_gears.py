@@ -73,6 +73,26 @@ def test_range_rule_outside_slew_range():
         float(g.ratio_derivative(0.7)))
 
 
+@pytest.mark.parametrize("knots", [[4.0, 2.0, 1.0], [3.0, 2.5, 1.2, 0.9],
+                                   [0.5, 0.8, 1.5, 3.0, 3.1]])
+def test_freeform_scalar_fast_path_is_the_vectorised_spline(knots):
+    """The scalar (N_g, dN_g) of a right-hand side (Horner's rule on the PCHIP's pieces) is
+    the vectorised law to rounding everywhere: inside, on every knot (the piece boundaries)
+    and outside the range (held ratio, zero slope)."""
+    from slewgear.gears import FreeformGear
+
+    g = FreeformGear(knots)
+    end = g.theta_max
+    theta = np.concatenate([np.linspace(-0.2, end + 0.2, 1201), g.angles,
+                            np.nextafter(g.angles, -1.0), np.nextafter(g.angles, 9.0)])
+    fast = np.array([g.ratio_and_slope(t) for t in theta])
+    np.testing.assert_allclose(fast[:, 0], g.ratio(theta), rtol=1e-14, atol=0)
+    slope = g.ratio_derivative(theta)
+    np.testing.assert_allclose(fast[:, 1], slope, rtol=1e-12, atol=1e-14 * np.max(np.abs(slope)))
+    outside = (theta < 0) | (theta > end)
+    assert np.all(fast[outside, 1] == 0.0)
+
+
 def _geometric_curvature_sign(phi, r):
     """Signed curvature of the Cartesian curve (r cos phi, r sin phi), by finite differences."""
     x, y = r * np.cos(phi), r * np.sin(phi)
