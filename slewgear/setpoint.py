@@ -118,6 +118,20 @@ def _base(kind: int, u):
     return s, np.where(inside, ds, 0.0)
 
 
+def _base_scalar(kind: int, u: float) -> tuple[float, float]:
+    """:func:`_base` at one point in plain floats (a right-hand side's set-point per call)."""
+    if kind == 0:
+        return (1.0 if u >= 0.0 else 0.0), 0.0
+    c = min(max(u, 0.0), 1.0)
+    if kind == 1:
+        s = c - math.sin(2.0 * math.pi * c) / (2.0 * math.pi)
+        ds = 1.0 - math.cos(2.0 * math.pi * c)
+    else:
+        s = c**3 * (10.0 - 15.0 * c + 6.0 * c * c)
+        ds = 30.0 * c * c * (1.0 - c) ** 2
+    return s, (ds if 0.0 < u < 1.0 else 0.0)
+
+
 @dataclass(frozen=True)
 class SetpointProfile:
     """A (shaped) set-point profile from ``start`` to ``target``.
@@ -168,6 +182,8 @@ class SetpointProfile:
             raise ParameterError("T", "a ramp duration > 0 s", self.duration)
         amplitudes, times = shaper_impulses(self.shaper, self.omega, self.zeta)
         object.__setattr__(self, "_impulses", (amplitudes, times))
+        object.__setattr__(self, "_pairs", tuple(zip(amplitudes.tolist(), times.tolist(),
+                                                     strict=True)))
 
     @property
     def impulses(self) -> tuple[np.ndarray, np.ndarray]:
@@ -182,9 +198,16 @@ class SetpointProfile:
 
     def evaluate(self, t) -> tuple:
         """``(theta_ref, theta_ref_dot)`` at ``t`` [rad, rad/s] (float or array)."""
-        t = np.asarray(t, dtype=float)
         T = 1.0 if self.profile == 0 else self.duration
         span = self.target - self.start
+        if isinstance(t, float | int):  # one instant (a right-hand side): plain floats
+            theta = rate = 0.0
+            for a, d in self._pairs:
+                s, ds = _base_scalar(self.profile, (t - self.t0 - d) / T)
+                theta += a * s
+                rate += a * ds
+            return self.start + span * theta, span * rate / T
+        t = np.asarray(t, dtype=float)
         theta = np.zeros_like(t)
         rate = np.zeros_like(t)
         for a, d in zip(*self.impulses, strict=True):

@@ -36,6 +36,22 @@ def test_ramps_match_their_closed_forms(profile, closed):
     np.testing.assert_allclose(rate, want_rate, rtol=0, atol=1e-13)
 
 
+@pytest.mark.parametrize("profile", [0, 1, 2])
+@pytest.mark.parametrize("shaper", [0, 1, 2])
+def test_one_instant_is_the_array_evaluation(profile, shaper):
+    """A right-hand side asks for one instant (plain floats): the same values as the array
+    path at every time, at the ramp's ends and at the shaper's impulse times included."""
+    p = SetpointProfile(profile=profile, target=TARGET, t0=0.25, duration=T, shaper=shaper,
+                        omega=4.0, zeta=0.05)
+    ends = np.concatenate([0.25 + p.impulses[1], 0.25 + p.impulses[1] + T])
+    t = np.concatenate([TIMES, ends, np.nextafter(ends, -9.0), np.nextafter(ends, 9.0)])
+    theta, rate = p.evaluate(t)
+    one = np.array([p.evaluate(float(v)) for v in t])
+    assert isinstance(p.evaluate(1.0)[0], float)
+    np.testing.assert_allclose(one[:, 0], theta, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(one[:, 1], rate, rtol=0, atol=1e-14)
+
+
 def test_rate_is_the_derivative_of_the_angle():
     p = SetpointProfile(profile=2, target=TARGET, duration=T, shaper=2, omega=5.0, zeta=0.1)
     t = np.linspace(0.01, 4.0, 400)
