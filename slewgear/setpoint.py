@@ -102,33 +102,30 @@ def shaper_impulses(kind: int, omega: float, zeta: float) -> tuple[np.ndarray, n
     return np.array([1.0, 2.0 * K, K * K]) / (1.0 + K) ** 2, np.array([0.0, half, 2.0 * half])
 
 
+def _ramp(kind: int, c, sin, cos):
+    """``s`` and ``ds/du`` of ramp ``kind`` (1 or 2) at ``c`` in [0, 1].
+
+    ``sin`` and ``cos`` are numpy's for arrays, :mod:`math`'s for one float.
+    """
+    if kind == 1:
+        return c - sin(2.0 * math.pi * c) / (2.0 * math.pi), 1.0 - cos(2.0 * math.pi * c)
+    return c**3 * (10.0 - 15.0 * c + 6.0 * c * c), 30.0 * c * c * (1.0 - c) ** 2
+
+
 def _base(kind: int, u):
     """``s(u)`` and ``ds/du`` of a base profile, u clipped to [0, 1] (step: s = 1 for u >= 0)."""
     u = np.asarray(u, dtype=float)
     if kind == 0:
         return np.where(u >= 0.0, 1.0, 0.0), np.zeros_like(u)
-    inside = (u > 0.0) & (u < 1.0)
-    c = np.clip(u, 0.0, 1.0)
-    if kind == 1:
-        s = c - np.sin(2.0 * np.pi * c) / (2.0 * np.pi)
-        ds = 1.0 - np.cos(2.0 * np.pi * c)
-    else:
-        s = c**3 * (10.0 - 15.0 * c + 6.0 * c * c)
-        ds = 30.0 * c * c * (1.0 - c) ** 2
-    return s, np.where(inside, ds, 0.0)
+    s, ds = _ramp(kind, np.clip(u, 0.0, 1.0), np.sin, np.cos)
+    return s, np.where((u > 0.0) & (u < 1.0), ds, 0.0)
 
 
 def _base_scalar(kind: int, u: float) -> tuple[float, float]:
     """:func:`_base` at one point in plain floats (a right-hand side's set-point per call)."""
     if kind == 0:
         return (1.0 if u >= 0.0 else 0.0), 0.0
-    c = min(max(u, 0.0), 1.0)
-    if kind == 1:
-        s = c - math.sin(2.0 * math.pi * c) / (2.0 * math.pi)
-        ds = 1.0 - math.cos(2.0 * math.pi * c)
-    else:
-        s = c**3 * (10.0 - 15.0 * c + 6.0 * c * c)
-        ds = 30.0 * c * c * (1.0 - c) ** 2
+    s, ds = _ramp(kind, min(max(u, 0.0), 1.0), math.sin, math.cos)
     return s, (ds if 0.0 < u < 1.0 else 0.0)
 
 
