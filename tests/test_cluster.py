@@ -46,6 +46,9 @@ SHIPPED = ROOT / "scenarios" / "single_beam_optimize.json"
 MODELS = ("MotorGear", "FlexBeam", "Controller")  # the single beam's FMUs
 SAME = ("key", "status", "message", "objective", "terms", "constraints", "feasible", "design",
         "parameters", "x")  # what an evaluation is, whoever ran it
+NUMERICS_ENV = ("OPENBLAS_", "GOTOBLAS_", "OMP_", "MKL_", "NPY_")
+"""Prefixes of the environment variables passed to the isolated worker: how this machine's
+numerical libraries are configured (its files are what the worker is isolated from)."""
 IGNORED_IN_COPY = shutil.ignore_patterns(".git", ".venv", ".ci-venv", "build", "out", "dist",
                                          "__pycache__", "*.egg-info", ".pytest_cache",
                                          ".ruff_cache", "*.fmu")
@@ -160,7 +163,11 @@ def remote(tmp_path_factory, client_fmus):
         address = _wait_for_file(sched_file, sched)["address"]
         env = {"PATH": os.environ["PATH"], "LANG": "C.UTF-8", "HOME": str(wdir / "home"),
                "XDG_CACHE_HOME": str(wdir / "cache"), "SLEWGEAR_FMU_DIR": str(wdir / "fmus"),
-               "TMPDIR": str(wdir / "tmp")}
+               "TMPDIR": str(wdir / "tmp"),
+               # the machine's numerical-library settings are the machine's, not the checkout's:
+               # OpenBLAS picks its kernels by OPENBLAS_CORETYPE (where a machine pins it),
+               # and another kernel moves the last bits of a result
+               **{k: v for k, v in os.environ.items() if k.startswith(NUMERICS_ENV)}}
         cmd = [str(python), "-m", "dask", "worker", address, "--host", "127.0.0.1",
                "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--name", "isolated",
                "--local-directory", str(wdir / "scratch"), "--death-timeout", "60"]
