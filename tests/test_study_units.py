@@ -1292,3 +1292,39 @@ def test_the_report_says_what_a_robust_search_was_told():
         if line.startswith("| gear")]
     assert row == "| gear | 4 + 2 | 2 | beam.EI low, beam.rho high; beam.EI high | 60 | 9 |"
     assert "| family | 3.5 s | 4 s |" in lines and "| gear | - | 0.02721 |" in lines
+
+
+def test_a_robust_family_takes_the_designs_an_earlier_run_drew_and_only_those(monkeypatch):
+    """Earlier runs' designs join a robust family's front only with every draw in the log,
+    told as its search told them; a design whose nominal point a told point dominates is not
+    looked up (its told point could not reach the front)."""
+    from orchestrator.design.optimizer import LogEnded
+    from orchestrator.study import earlier
+    from orchestrator.study.robust_search import ROBUST
+
+    def rec(key, peak, settling):
+        return {"key": key, "feasible": True, "constraints": {},
+                "terms": {"tip_peak": peak, "tip_settling_time": settling}}
+
+    this_run = [{**rec("mine", 0.05, 8.0),
+                 ROBUST: {"draws": 2, "infeasible": 0, "settling": 9.0}}]
+    logged = [rec("drawn", 0.04, 8.5),        # drawn by an earlier run: joins, told 9.5 s
+              rec("nominal", 0.03, 7.0),      # a nominal family's design, never drawn
+              rec("late", 0.06, 9.5),         # nominally dominated by this run's told point
+              rec("broken", 0.045, 8.6)]      # drawn, infeasible in a draw
+    told = {"drawn": {"draws": 2, "infeasible": 0, "settling": 9.5},
+            "broken": {"draws": 2, "infeasible": 1, "settling": 9.1}}
+    asked = []
+
+    def draws(records):
+        (r,) = records
+        asked.append(r["key"])
+        if r["key"] not in told:
+            raise LogEnded("not in the log")
+        return [{**r, ROBUST: told[r["key"]]}]
+
+    monkeypatch.setattr(earlier, "logged_designs", lambda fam, ev, recs: list(logged))
+    got = earlier.logged_told_designs(None, None, this_run, draws)
+    assert [r["key"] for r in got] == ["drawn", "broken"]
+    assert got[0][ROBUST]["settling"] == 9.5
+    assert "late" not in asked and set(asked) == {"drawn", "nominal", "broken"}

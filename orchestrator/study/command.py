@@ -24,7 +24,7 @@ from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
 from .answer import answer, equal_settling, family_kind, nesting
-from .earlier import logged_designs, run_alone
+from .earlier import logged_designs, logged_told_designs, run_alone
 from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
 from .report import REPORT_TITLE, report_markdown, summary_json
@@ -346,12 +346,15 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
                                           on_generation=clock.save,
                                           warm_start=starts.get(fam.name), draws=draws)
         # a robust search's front is judged by its draws: designs logged without them
-        # (another family's, an earlier box's) cannot join it
-        earlier[fam.name] = [] if draws is not None else logged_designs(fam, ev, run.records)
+        # (another family's) cannot join it, those an earlier run drew can
+        earlier[fam.name] = (logged_designs(fam, ev, run.records) if draws is None else
+                             logged_told_designs(fam, ev, run.records, SearchDraws(
+                                 spec, fam, client, log, out / "knees", should_stop=stop,
+                                 log_only=True)))
         fronts[fam.name], pairs[fam.name], candidates[fam.name] = _resimulated_front(
             fam, run.records + earlier[fam.name], client, log, stop, progress)
         if draws is not None:
-            judged = front([told_view(r) for r in run.records])
+            judged = front([told_view(r) for r in run.records + earlier[fam.name]])
             told[fam.name] = {**fam.robust, "draws_run": draws.runs,
                               "candidates": len(candidates[fam.name]),
                               "told_at": {t: p[fam.name] for t, p in equal_settling(
@@ -392,11 +395,14 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
     for fam in spec.families:
         keys = {r["key"] for r in earlier[fam.name]}
+        # a robust family's run and earlier designs compared as its search judged them
+        mine, theirs = ((runs[fam.name].records, earlier[fam.name]) if fam.robust is None else
+                        ([told_view(r) for r in runs[fam.name].records],
+                         [told_view(r) for r in earlier[fam.name]]))
         result["families"][fam.name]["earlier"] = {
             "designs": len(keys),
             "front_points": sum(s["key"] in keys for s, _ in pairs[fam.name]),
-            "at_equal_settling": run_alone(runs[fam.name].records, earlier[fam.name],
-                                           spec.comparison) if keys else []}
+            "at_equal_settling": run_alone(mine, theirs, spec.comparison) if keys else []}
     for name, entry in told.items():
         result["families"][name]["robust_settling"] = entry
     result["answer"] = answers

@@ -20,7 +20,7 @@ from .answer import best_at
 from .fronts import front
 from .search import objectives_of
 
-__all__ = ["logged_designs", "run_alone"]
+__all__ = ["logged_designs", "logged_told_designs", "run_alone"]
 
 
 def logged_designs(family, evaluator, records) -> list[dict]:
@@ -60,6 +60,53 @@ def logged_designs(family, evaluator, records) -> list[dict]:
             continue  # another family's design with the same variables
         have.add(rec["key"])
         out.append({**rec, "x": [float(v.to_search(design[v.name])) for v in problem.variables]})
+    return out
+
+
+def logged_told_designs(family, evaluator, records, draws) -> list[dict]:
+    """The designs of a robust family that earlier runs logged with every one of their draws.
+
+    A robust search (another seed, another warm start) logged each design it drew and each of
+    its draws under its own key, so the log tells them again: ``draws`` is the family's
+    :class:`~orchestrator.study.robust_search.SearchDraws` in log-only mode, and a design whose
+    draws are not all in the log (a nominal family's design with the same variables and key)
+    is left out, since the family's front is judged by the draws.
+
+    Only the designs whose nominal point is not dominated by a told point found so far are
+    looked up: a design's told peak is its nominal peak and its told settling is at least its
+    nominal one, so from a dominated nominal point no told point can reach the front.
+
+    Parameters
+    ----------
+    family, evaluator, records
+        As for :func:`logged_designs`; ``records`` are this run's, with their told values.
+    draws : SearchDraws
+        With ``log_only=True``.
+
+    Returns
+    -------
+    list of dict
+        Copies of the logged records with ``x`` and their told values
+        (:data:`~orchestrator.study.robust_search.ROBUST`).
+    """
+    from ..design.optimizer import LogEnded
+    from .robust_search import told_view
+
+    told = [objectives_of(r) for r in front([told_view(r) for r in records])]
+    out = []
+    for rec in sorted(logged_designs(family, evaluator, records),
+                      key=lambda r: objectives_of(r)):
+        p, s = objectives_of(rec)
+        if any(q <= p and t <= s and (q < p or t < s) for q, t in told):
+            continue
+        try:
+            (drawn,) = draws([rec])
+        except LogEnded:
+            continue  # not drawn by an earlier run: not a design of this family's front
+        view = told_view(drawn)
+        if view.get("feasible"):
+            told.append(objectives_of(view))
+        out.append(drawn)
     return out
 
 

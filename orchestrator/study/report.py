@@ -195,7 +195,9 @@ def _earlier(fams) -> list[str]:
              "earlier runs of the study logged (another seed, a box since widened), checked to "
              "be this family's designs in its current box. Where they move the front, one "
              "search alone had not found the family's front: the gap is the search's "
-             "run-to-run spread. Search values (before the re-simulation).", "",
+             "run-to-run spread. Search values (before the re-simulation). A family searched "
+             "for robust settling takes the designs an earlier run drew (every draw in the "
+             "log), compared by what they told its search.", "",
              "| family | earlier designs | front points from them | this run alone -> with "
              "them, where they differ |", "|---|---|---|---|"]
     for fam, e in used.items():
