@@ -39,6 +39,7 @@ from orchestrator.design.evaluation_log import EvaluationLog
 from orchestrator.design.problem import design_problem
 from orchestrator.errors import EvaluationError
 from orchestrator.scenario import load_scenario
+from tests.machine_env import numerics_env
 from tests.session_fmus import session_fmus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,9 +47,6 @@ SHIPPED = ROOT / "scenarios" / "single_beam_optimize.json"
 MODELS = ("MotorGear", "FlexBeam", "Controller")  # the single beam's FMUs
 SAME = ("key", "status", "message", "objective", "terms", "constraints", "feasible", "design",
         "parameters", "x")  # what an evaluation is, whoever ran it
-NUMERICS_ENV = ("OPENBLAS_", "GOTOBLAS_", "OMP_", "MKL_", "NPY_")
-"""Prefixes of the environment variables passed to the isolated worker: how this machine's
-numerical libraries are configured (its files are what the worker is isolated from)."""
 IGNORED_IN_COPY = shutil.ignore_patterns(".git", ".venv", ".ci-venv", "build", "out", "dist",
                                          "__pycache__", "*.egg-info", ".pytest_cache",
                                          ".ruff_cache", "*.fmu")
@@ -164,10 +162,7 @@ def remote(tmp_path_factory, client_fmus):
         env = {"PATH": os.environ["PATH"], "LANG": "C.UTF-8", "HOME": str(wdir / "home"),
                "XDG_CACHE_HOME": str(wdir / "cache"), "SLEWGEAR_FMU_DIR": str(wdir / "fmus"),
                "TMPDIR": str(wdir / "tmp"),
-               # the machine's numerical-library settings are the machine's, not the checkout's:
-               # OpenBLAS picks its kernels by OPENBLAS_CORETYPE (where a machine pins it),
-               # and another kernel moves the last bits of a result
-               **{k: v for k, v in os.environ.items() if k.startswith(NUMERICS_ENV)}}
+               **numerics_env()}  # isolated from the checkout's files, not the machine's BLAS
         cmd = [str(python), "-m", "dask", "worker", address, "--host", "127.0.0.1",
                "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--name", "isolated",
                "--local-directory", str(wdir / "scratch"), "--death-timeout", "60"]

@@ -23,6 +23,7 @@ from slewgear.components import (
     MotorGearComponent,
 )
 from tests.fmi_host import Slave
+from tests.machine_env import numerics_env
 
 MODELS = list(COMPONENTS)
 H = 1e-3
@@ -246,11 +247,8 @@ def test_fmu_works_without_the_project_importable(built_fmus, tmp_path):
     host = tmp_path / "host"
     host.mkdir()
     shutil.copy(Path(__file__).with_name("fmi_host.py"), host / "tests_fmi_host.py")
-    env = {"PATH": os.environ.get("PATH", ""), "PYTHONPATH": str(farm),
+    env = {"PATH": os.environ.get("PATH", ""), "PYTHONPATH": str(farm), **numerics_env(),
            "OPENBLAS_NUM_THREADS": "1"}
-    for key in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE"):
-        if key in os.environ:
-            env[key] = os.environ[key]
     proc = subprocess.run([sys.executable, "-S", "-c", _CHILD, str(built_fmus["FlexBeam"]),
                            str(host)], capture_output=True, text=True, env=env,
                           cwd=tmp_path)
