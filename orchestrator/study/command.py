@@ -395,10 +395,9 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
     for fam in spec.families:
         keys = {r["key"] for r in earlier[fam.name]}
-        # a robust family's run and earlier designs compared as its search judged them
-        mine, theirs = ((runs[fam.name].records, earlier[fam.name]) if fam.robust is None else
-                        ([told_view(r) for r in runs[fam.name].records],
-                         [told_view(r) for r in earlier[fam.name]]))
+        # compared as the search judged them (told_view keeps a nominal record as it is)
+        mine = [told_view(r) for r in runs[fam.name].records]
+        theirs = [told_view(r) for r in earlier[fam.name]]
         result["families"][fam.name]["earlier"] = {
             "designs": len(keys),
             "front_points": sum(s["key"] in keys for s, _ in pairs[fam.name]),
