@@ -132,12 +132,18 @@ def test_study_problems_are_reported_at_their_place_in_the_study():
 
 def test_study_schema_names_the_field(tmp_path):
     raw = json.loads(SHIPPED.read_text())
+    good = copy.deepcopy(raw)
+    good["study"]["search"]["convergence"]["compared"] = 0.01
+    assert study_spec(parse_scenario(good, SHIPPED)).search["convergence"] == {
+        "tolerance": 0.005, "window": 5, "compared": 0.01}
     raw["study"]["search"]["population"] = 2
+    raw["study"]["search"]["convergence"]["compared"] = 0
     raw["study"]["families"]["bad name!"] = raw["study"]["families"]["regulator"]
     with pytest.raises(ScenarioError) as info:
         parse_scenario(raw, SHIPPED)
     paths = [p.path for p in info.value.problems]
     assert any("$.study.search.population" in p for p in paths)
+    assert any("$.study.search.convergence.compared" in p for p in paths)
     assert any("$.study.families" in p for p in paths)
 
 
@@ -178,6 +184,7 @@ def test_tiny_study_on_two_workers(tmp_path):
         assert sorted(peaks) == sorted(r["terms"]["tip_peak"]
                                        for r in front([by_key[k] for k in keys]))
         assert entry["hypervolume"][0]["generation"] == 1 and entry["search_front"] >= 1
+        assert all(len(h["compared"]) == len(spec.comparison) for h in entry["hypervolume"])
         assert accurate[fam].evaluation.coupling.algorithm == "model-exchange"
         knee_path = out / "knees" / f"{fam}.json"  # a scenario 'orchestrate run' accepts
         sc = parse_scenario(json.loads(knee_path.read_text()), knee_path)
@@ -189,6 +196,7 @@ def test_tiny_study_on_two_workers(tmp_path):
     assert (out / "fronts.png").stat().st_size > 0 and (out / "hypervolume.png").is_file()
     report = (out / "report.md").read_text()
     assert report.startswith("# Design study:") and "| family |" in report
+    assert "| compared peaks moved, last " in report  # the convergence table's last column
     for section in ("## Convergence of the search", "## Families at equal settling times",
                     "## Is a noncircular gear worth it?", "## Robustness",
                     "## Settled by then in every draw",

@@ -18,6 +18,8 @@ from orchestrator.scenario import ScenarioError, parse_scenario
 from orchestrator.study.answer import CIRCULAR, CONVEX, answer, at_bounds, moved, nesting
 from orchestrator.study.fronts import front, knee
 from orchestrator.study.search import (
+    compared_change,
+    compared_peaks,
     converged_at,
     feasible_front,
     hypervolume,
@@ -126,6 +128,37 @@ def test_stopping_rule_needs_a_whole_window_below_the_tolerance():
     assert not converged_at(hv[-3:], 0.005, 3)  # fewer generations than the window + 1
 
 
+def test_compared_peaks_are_the_smallest_peak_settled_by_each_time():
+    F = [[0.02, 6.0], [0.05, 2.0], [0.03, 4.0]]
+    assert compared_peaks(F, (1.0, 2.0, 3.0, 4.0, 7.0)) == [None, 0.05, 0.05, 0.03, 0.02]
+    assert compared_peaks(np.empty((0, 2)), (2.0,)) == [None]
+    assert compared_peaks(F, ()) == []
+
+
+def test_stopping_rule_with_compared_peaks_waits_for_the_numbers_the_answer_reads():
+    """A front that gains a better design at one settling time barely moves the hypervolume
+    (an area over the whole box); with ``compared`` the rule waits until no compared peak
+    moved, and a time first reached inside the window is a move."""
+    flat = [0.400, 0.401, 0.4012, 0.4013]  # within 0.5 % over 3 generations
+    peaks = [[None, 0.05], [None, 0.05], [None, 0.049], [None, 0.045]]  # 10 % at the 2nd time
+    h = [{"hypervolume": v, "compared": c} for v, c in zip(flat, peaks, strict=True)]
+    assert converged_at(h, 0.005, 3)                     # the hypervolume alone
+    assert not converged_at(h, 0.005, 3, compared=0.01)
+    change, j = compared_change(h, 3)
+    assert j == 1 and change == pytest.approx(0.005 / 0.045)
+    h.append({"hypervolume": 0.4013, "compared": [None, 0.0449]})
+    assert not converged_at(h, 0.005, 3, compared=0.01)  # 0.049 three back: 9 %
+    for _ in range(3):
+        h.append({"hypervolume": 0.4013, "compared": [None, 0.0449]})
+    assert converged_at(h, 0.005, 3, compared=0.01)
+    assert compared_change(h, 3) == (0.0, None)
+    h.append({"hypervolume": 0.4013, "compared": [0.09, 0.0449]})  # the first settled by t0
+    assert compared_change(h, 3) == (math.inf, 0)
+    assert not converged_at(h, 0.005, 3, compared=0.01)
+    # a record of a run before the compared peaks were kept: no change known
+    assert math.isnan(compared_change([{"hypervolume": 0.4}] * 4, 3)[0])
+
+
 @dataclass
 class _Var:
     name: str
@@ -189,6 +222,15 @@ def test_run_family_records_the_hypervolume_of_every_generation_and_stops_on_it(
     assert run.converged == run.generations < 60  # stopped by the rule, not the cap
     assert converged_at(run.history, 0.005, 3)
     assert not converged_at(run.history[:-1], 0.005, 3)
+    assert all(h["compared"] == [] for h in run.history)  # no compared times given
+    # the compared peaks of every generation, and a rule that also waits for them
+    times = (3.0, 4.0, 5.0)
+    both = run_family(family, _FakeEvaluator(), dict(search, convergence=dict(
+        search["convergence"], compared=0.001)), (0.1, 8.0), progress=False, comparison=times)
+    assert both.history[-1]["compared"] == compared_peaks(feasible_front(both.records), times)
+    assert [h["hypervolume"] for h in both.history[:run.generations]] == hv  # the same search
+    assert both.converged is not None and both.converged > run.converged  # 18 -> 20 here
+    assert compared_change(both.history, 3)[0] < 0.001
     # the same search with a smaller cap asks for the same designs (resume with a new budget)
     short = run_family(family, _FakeEvaluator(), dict(search, generations=2), (0.1, 8.0),
                        progress=False)

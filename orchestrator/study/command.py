@@ -344,7 +344,8 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
                              log_only=args.replay_only))
         runs[fam.name] = run = run_family(fam, ev, spec.search, spec.reference, progress,
                                           on_generation=clock.save,
-                                          warm_start=starts.get(fam.name), draws=draws)
+                                          warm_start=starts.get(fam.name), draws=draws,
+                                          comparison=spec.comparison)
         # a robust search's front is judged by its draws: designs logged without them
         # (another family's) cannot join it, those an earlier run drew can
         earlier[fam.name] = (logged_designs(fam, ev, run.records) if draws is None else

@@ -16,6 +16,7 @@ from .answer import (
 )
 from .fronts import COLUMNS
 from .robust_answer import worst_settling
+from .search import compared_change
 
 __all__ = ["REPORT_TITLE", "report_markdown", "summary_json"]
 
@@ -90,8 +91,10 @@ def _header(spec, summary) -> list[str]:
             f"modes) and the {100 * _band(spec):g} % settling time of the tip angle (hub angle "
             f"+ tip deflection / L); NSGA-II, population {s['population']}, at most "
             f"{s['generations']} generations, stopped when the hypervolume changes by less "
-            f"than {100 * conv['tolerance']:g} % over {conv['window']} generations; seed "
-            f"{s['seed']}. Every front point, knee, seed case and robustness draw below is "
+            f"than {100 * conv['tolerance']:g} % over {conv['window']} generations"
+            + (f" and so does each compared settling time's smallest peak, by less than "
+               f"{100 * conv['compared']:g} %" if conv.get("compared") is not None else "")
+            + f"; seed {s['seed']}. Every front point, knee, seed case and robustness draw below is "
             f"re-simulated with the accurate master ({acc_text}).", "",
             f"Wall time: {summary['total_wall_time']:.0f} s over {len(runs)} run(s) "
             f"({each}); "
@@ -112,18 +115,37 @@ def _table_head(first: str, extra=()) -> list[str]:
     return ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
 
 
-def _convergence(fams) -> list[str]:
+def _compared_moved(history, window: int, times) -> str:
+    """The compared peaks' largest change over the window, and where: '11.9 % (4 s)'."""
+    change, j = compared_change(history, window)
+    if math.isnan(change):
+        return "-"
+    if j is None:
+        return "0 %"
+    where = f"{times[j]:g} s"
+    return f"first settled by {where}" if math.isinf(change) else f"{100 * change:.1f} % ({where})"
+
+
+def _convergence(fams, spec) -> list[str]:
+    window = int(spec.search["convergence"]["window"])
     lines = ["## Convergence of the search", "",
              "Hypervolume of each family's front (search evaluations), a fraction of the box "
-             "from 0 to the reference point; `hypervolume.png`.", "",
+             "from 0 to the reference point; `hypervolume.png`. The last column is how far "
+             f"the front's smallest peak at a compared settling time moved over the last "
+             f"{window} generations, at the time where it moved most: the numbers the answer "
+             "below compares can still move while the hypervolume, an area over the whole "
+             "box, has settled.", "",
              "| family | generations | converged | evaluations | hypervolume, last 4 "
-             "generations |", "|---|---|---|---|---|"]
+             f"generations | compared peaks moved, last {window} generations |",
+             "|---|---|---|---|---|---|"]
     for fam, e in fams.items():
         hv = ", ".join(f"{h['hypervolume']:.4f}" for h in e["hypervolume"][-4:])
         conv = (f"yes (generation {e['converged']})" if e["converged"] else
                 "**no** (the log ends there: --replay-only)" if e.get("log_ended") else
                 "**no** (generation cap)")
-        lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} |")
+        moved = _compared_moved(e["hypervolume"], window, spec.comparison)
+        lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} | "
+                     f"{moved} |")
     return lines + [""] + _robust_searches(fams) + _warm(fams) + _earlier(fams)
 
 
@@ -435,7 +457,7 @@ def _robustness(spec, summary) -> list[str]:
 def report_markdown(spec, summary: dict) -> str:
     """The report: convergence, knees, seed cases, the families compared, robustness."""
     fams = summary["families"]
-    lines = _header(spec, summary) + _convergence(fams) + _fronts(fams)
+    lines = _header(spec, summary) + _convergence(fams, spec) + _fronts(fams)
     lines += ["## The seed's cases (re-simulated)", ""] + _table_head("case", ("feasible",))
     for case, e in summary["seed_cases"].items():
         lines.append(_row(case, e, ("yes" if e["feasible"] else f"no ({e['status']})",)))

@@ -19,9 +19,13 @@ every unknown constraint.
 Convergence: after every generation the hypervolume (pymoo's indicator) of the family's front
 so far -- the non-dominated feasible designs of every generation -- is recorded, with both
 objectives divided by the study's reference point (so it is the fraction of the box from 0 to
-the reference that the front dominates). A family stops when it changed by less than
-``convergence.tolerance`` (relative) over the last ``convergence.window`` generations, or at
-``generations``. The rule reads only the values of the designs, so a resumed run stops where
+the reference that the front dominates), and so are the front's smallest peaks among the
+designs settled by each compared settling time (what the report's answer compares). A family
+stops when the hypervolume changed by less than ``convergence.tolerance`` (relative) over the
+last ``convergence.window`` generations -- and, with ``convergence.compared``, every compared
+peak by less than that (relative) too -- or at ``generations``. The hypervolume alone can
+settle while the peaks the answer reads still move: it is an area over the whole box, to which
+a better design at one settling time adds little. The rule reads only the values of the designs, so a resumed run stops where
 the first would have; a resumed run with a larger ``generations`` replays the designs of the
 first from the log and goes on.
 
@@ -39,7 +43,8 @@ import numpy as np
 from .section import TIP_PEAK, TIP_SETTLING
 
 __all__ = ["PENALTY", "FamilyRun", "to_problem_coordinates", "to_unit_cube", "objectives_of",
-           "run_family", "hypervolume", "feasible_front", "converged_at"]
+           "run_family", "hypervolume", "feasible_front", "compared_peaks", "compared_change",
+           "converged_at"]
 
 PENALTY = 1e6
 """Objective values NSGA-II sees for a design that has none (not simulated)."""
@@ -59,7 +64,8 @@ class FamilyRun:
         Generations run.
     history : list of dict
         Per generation: ``generation``, ``evaluations`` (distinct designs so far),
-        ``front`` (its size) and ``hypervolume``.
+        ``front`` (its size), ``hypervolume`` and ``compared`` (:func:`compared_peaks` at the
+        compared settling times).
     converged : int or None
         The generation at which the convergence rule stopped the family (None: the cap, or
         the end of the log).
@@ -169,12 +175,69 @@ def hypervolume(F, reference) -> float:
     return float(HV(ref_point=np.ones(2))(G)) if len(G) else 0.0
 
 
-def converged_at(history, tolerance: float, window: int) -> bool:
+def compared_peaks(F, times) -> list:
+    """The smallest peak among the points ``F`` settled by each of ``times`` (None: none is).
+
+    Parameters
+    ----------
+    F : array_like, shape (n, 2)
+        (peak tip deflection [m], tip settling time [s]) of a front.
+    times : sequence of float
+        Settling times [s], e.g. the study's ``comparison.settling_times``.
+
+    Examples
+    --------
+    >>> compared_peaks([[0.05, 3.0], [0.03, 4.5]], (2.0, 3.0, 4.0, 5.0))
+    [None, 0.05, 0.05, 0.03]
+    """
+    F = np.asarray(F, dtype=float).reshape(-1, 2)
+    out = []
+    for t in times:
+        settled = F[F[:, 1] <= t, 0]
+        out.append(float(settled.min()) if settled.size else None)
+    return out
+
+
+def compared_change(history, window: int) -> tuple[float, float | None]:
+    """The largest relative change of the compared peaks over the last ``window`` generations.
+
+    Returns
+    -------
+    change : float
+        ``|now - then| / now`` at its largest over the compared times; ``inf`` when a time that
+        no design had settled by ``window`` generations ago now has one; 0 when no time has
+        a design at either end; NaN when ``history`` is not longer than ``window`` or holds no
+        compared peaks (a record written before they were kept).
+    time : int or None
+        The index of the compared time where it is largest (None when the change is 0 or
+        NaN).
+
+    Examples
+    --------
+    >>> h = [{"compared": c} for c in ([None, 0.08], [None, 0.05], [0.08, 0.05])]
+    >>> compared_change(h, 1), compared_change(h[:2], 1)
+    ((inf, 0), (0.6, 1))
+    """
+    if len(history) <= window or any("compared" not in h for h in (history[-1],
+                                                                    history[-1 - window])):
+        return math.nan, None
+    now, then = history[-1]["compared"], history[-1 - window]["compared"]
+    worst, where = 0.0, None
+    for j, (a, b) in enumerate(zip(now, then, strict=True)):
+        change = (0.0 if a is None and b is None else math.inf if b is None or a is None
+                  else abs(a - b) / a)
+        if change > worst:
+            worst, where = change, j
+    return worst, where
+
+
+def converged_at(history, tolerance: float, window: int, compared: float | None = None) -> bool:
     """Whether the last generation of ``history`` meets the convergence rule.
 
     True when there are more than ``window`` generations and the hypervolume changed by less
     than ``tolerance`` relative to its value over the last ``window`` of them (a front that
-    is still empty never converges).
+    is still empty never converges); with ``compared``, the compared peaks
+    (:func:`compared_change`) must also have changed by less than ``compared`` (relative).
 
     Examples
     --------
@@ -185,11 +248,13 @@ def converged_at(history, tolerance: float, window: int) -> bool:
     if len(history) <= window:
         return False
     now, then = history[-1]["hypervolume"], history[-1 - window]["hypervolume"]
-    return now > 0 and abs(now - then) < tolerance * now
+    if not (now > 0 and abs(now - then) < tolerance * now):
+        return False
+    return compared is None or compared_change(history, window)[0] < compared
 
 
 def run_family(family, evaluator, search: dict, reference, progress: bool = True,
-               on_generation=None, warm_start=None, draws=None) -> FamilyRun:
+               on_generation=None, warm_start=None, draws=None, comparison=()) -> FamilyRun:
     """Run NSGA-II on ``family`` with ``evaluator`` (one batch per generation).
 
     Parameters
@@ -215,6 +280,10 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         ``draws(records, bar)`` returns each record with what its draws told, and NSGA-II
         is told those values (:func:`~orchestrator.study.robust_search.told_view`) with one
         more constraint.
+    comparison : sequence of float
+        The compared settling times [s] (the study's ``comparison.settling_times``): every
+        generation records the front's :func:`compared_peaks` at them, which the rule's
+        ``convergence.compared`` reads.
 
     Returns
     -------
@@ -273,8 +342,10 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         front = feasible_front(run.records)
         run.history.append({"generation": run.generations,
                             "evaluations": len({r["key"] for r in run.records}),
-                            "front": len(front), "hypervolume": hypervolume(front, reference)})
-        if converged_at(run.history, float(rule["tolerance"]), int(rule["window"])):
+                            "front": len(front), "hypervolume": hypervolume(front, reference),
+                            "compared": compared_peaks(front, comparison)})
+        if converged_at(run.history, float(rule["tolerance"]), int(rule["window"]),
+                        None if rule.get("compared") is None else float(rule["compared"])):
             run.converged = run.generations
         if on_generation is not None:
             on_generation(run)
