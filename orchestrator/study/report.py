@@ -94,8 +94,8 @@ def _header(spec, summary) -> list[str]:
             f"than {100 * conv['tolerance']:g} % over {conv['window']} generations"
             + (f" and so does each compared settling time's smallest peak, by less than "
                f"{100 * conv['compared']:g} %" if conv.get("compared") is not None else "")
-            + f"; seed {s['seed']}. Every front point, knee, seed case and robustness draw below is "
-            f"re-simulated with the accurate master ({acc_text}).", "",
+            + f"; seed {s['seed']}. Every front point, knee, seed case and robustness draw below "
+            f"is re-simulated with the accurate master ({acc_text}).", "",
             f"Wall time: {summary['total_wall_time']:.0f} s over {len(runs)} run(s) "
             f"({each}); "
             f"{summary['evaluations_in_log']} evaluations in the log.", ""]

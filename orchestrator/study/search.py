@@ -25,9 +25,9 @@ stops when the hypervolume changed by less than ``convergence.tolerance`` (relat
 last ``convergence.window`` generations -- and, with ``convergence.compared``, every compared
 peak by less than that (relative) too -- or at ``generations``. The hypervolume alone can
 settle while the peaks the answer reads still move: it is an area over the whole box, to which
-a better design at one settling time adds little. The rule reads only the values of the designs, so a resumed run stops where
-the first would have; a resumed run with a larger ``generations`` replays the designs of the
-first from the log and goes on.
+a better design at one settling time adds little. The rule reads only the values of the
+designs, so a resumed run stops where the first would have; a resumed run with a larger
+``generations`` replays the designs of the first from the log and goes on.
 
 Warm start: the first generation may instead hold the designs of earlier fronts
 (:mod:`orchestrator.study.warm`, ``--warm-start``).
