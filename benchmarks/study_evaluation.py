@@ -1,19 +1,23 @@
-"""What a study's search evaluation costs per family, with and without the scalar fast paths.
+"""What a study's search evaluation costs per family, with and without the fast paths.
 
 A benchmark, never a test. A right-hand side of the model-exchange master asks each drive's
-gear law for ``(N_g, dN_g/dtheta2)`` and each set-point generator for its angle and rate at
-one instant, thousands of times per simulation. Both have a scalar fast path in plain floats
-(:meth:`slewgear.gears.FreeformGear.ratio_and_slope`, Horner's rule on the PCHIP's pieces;
-:meth:`slewgear.setpoint.SetpointProfile.evaluate` at a float), where the general path calls
-scipy or numpy on one point. This evaluates designs of a published study's fronts through the
-optimiser's own path (``make_task`` and ``evaluate``, the study's search evaluation), each
-with the fast paths and with them switched off (the general paths restored in this process;
-the in-process FMUs run this process's ``slewgear``), side by side, and prints the mean wall
-time per family and the ratio::
+gear law for ``(N_g, dN_g/dtheta2)``, each set-point generator for its angle and rate at one
+instant and the beam for its accelerations, thousands of times per simulation. Each has a
+fast path: Horner's rule on the PCHIP's own pieces
+(:meth:`slewgear.gears.FreeformGear.ratio_and_slope`, ``law``) and ``math`` for one instant
+(:meth:`slewgear.setpoint.SetpointProfile.evaluate` at a float, ``setpoint``), where the
+general paths call scipy or numpy on one point, and the single beam's accelerations in
+closed form (:meth:`slewgear.beam.SingleBeam.accelerations`, ``beam``), where the general
+path builds the mass matrix and calls ``numpy.linalg.solve``. This evaluates designs of a
+published study's fronts through the optimiser's own path (``make_task`` and ``evaluate``,
+the study's search evaluation), each with the fast paths and with the ones named by
+``--general`` switched off (the general paths restored in this process; the in-process FMUs
+run this process's ``slewgear``), side by side, and prints the mean wall time per family and
+the ratio::
 
     python benchmarks/study_evaluation.py scenarios/two_beam_study.json docs/study/two_beam_warm
     python benchmarks/study_evaluation.py scenarios/single_beam_study.json docs/study/single_beam \\
-        --designs 4 --repeat 2
+        --designs 4 --repeat 2 --general beam
 """
 
 from __future__ import annotations
@@ -30,21 +34,34 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+PATHS = ("law", "setpoint", "beam")
+"""The fast paths ``--general`` can switch off."""
+
+
 @contextlib.contextmanager
-def _general_paths():
-    """The fast paths switched off: the base class's scalar law, the set-point's array path."""
+def _general_paths(which=PATHS):
+    """The fast paths ``which`` switched off: the base class's scalar law, the set-point's
+    array path, the base class's matrix solve."""
     import numpy as np
 
+    from slewgear.beam import SingleBeam, Structure
     from slewgear.gears import FreeformGear, GearLaw
     from slewgear.setpoint import SetpointProfile
 
-    fast_law, fast_setpoint = FreeformGear.ratio_and_slope, SetpointProfile.evaluate
-    FreeformGear.ratio_and_slope = GearLaw.ratio_and_slope
-    SetpointProfile.evaluate = lambda self, t: fast_setpoint(self, np.asarray(t, dtype=float))
+    fast = {"law": (FreeformGear, "ratio_and_slope", GearLaw.ratio_and_slope),
+            "setpoint": (SetpointProfile, "evaluate", None),
+            "beam": (SingleBeam, "accelerations", Structure.accelerations)}
+    kept = {name: getattr(cls, attr) for name, (cls, attr, _) in fast.items()}
+    general = {name: g for name, (_, _, g) in fast.items()}
+    general["setpoint"] = lambda self, t: kept["setpoint"](self, np.asarray(t, dtype=float))
+    for name in which:
+        cls, attr, _ = fast[name]
+        setattr(cls, attr, general[name])
     try:
         yield
     finally:
-        FreeformGear.ratio_and_slope, SetpointProfile.evaluate = fast_law, fast_setpoint
+        for name, (cls, attr, _) in fast.items():
+            setattr(cls, attr, kept[name])
 
 
 def _tasks(scenario: Path, fronts: Path, designs: int):
@@ -74,13 +91,16 @@ def main(argv=None) -> int:
     p.add_argument("published", type=Path, help="its published directory (with fronts.csv)")
     p.add_argument("--designs", type=int, default=3, help="designs per family (default 3)")
     p.add_argument("--repeat", type=int, default=1, help="runs of each design and path")
+    p.add_argument("--general", nargs="+", choices=PATHS, default=list(PATHS),
+                   help="the fast paths switched off in the general runs (default all)")
     args = p.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     from orchestrator.design.evaluation import evaluate
 
     tasks = _tasks(args.scenario, args.published / "fronts.csv", args.designs)
     print(f"{args.scenario.name}: search evaluations of {args.published / 'fronts.csv'}, "
-          f"{args.designs} designs per family, {os.cpu_count()} cores, load "
+          f"{args.designs} designs per family, general: {', '.join(args.general)}, "
+          f"{os.cpu_count()} cores, load "
           f"{os.getloadavg()[0]:.2f}")
     print(f"{'family':24s} {'fast [s]':>9s} {'general [s]':>12s} {'general / fast':>15s}  "
           f"objectives differ by")
@@ -92,7 +112,7 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 a = evaluate(task)
                 fast.append(time.perf_counter() - t0)
-                with _general_paths():
+                with _general_paths(args.general):
                     t0 = time.perf_counter()
                     b = evaluate(task)
                     general.append(time.perf_counter() - t0)

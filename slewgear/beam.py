@@ -173,6 +173,10 @@ class SingleBeam(Structure):
         self.stiffness = np.diag(np.r_[0.0, b.rho * b.length * self.basis.omega**2])
         self.hub_inertias = np.array([b.hub_inertia])
         self._zero = np.zeros(self.n_dof)
+        # the closed-form solve of accelerations(): M's modal block rho L I is constant
+        self._omega2 = self.basis.omega**2
+        self._mu_c = self.basis.mu / (b.rho * b.length)
+        self._mu_omega2 = self.basis.mu * self._omega2
         q = [f"q[{i}]" for i in range(1, m + 1)]
         qd = [f"q_dot[{i}]" for i in range(1, m + 1)]
         self.state_names = ("theta", *q, "theta_dot", *qd)
@@ -185,6 +189,43 @@ class SingleBeam(Structure):
     def velocity_forces(self, xi, xi_dot) -> np.ndarray:
         """Zero: the single beam's equations are linear (Eq 10)."""
         return self._zero.copy()
+
+    def accelerations(self, xi, xi_dot, joint_torque, joint_inertia=None) -> np.ndarray:
+        """Generalised accelerations xi_ddot, solved in closed form.
+
+        The equations of :meth:`Structure.accelerations`, whose modal block ``rho L I`` is
+        constant: eliminating the modes (a Schur complement) leaves the root equation
+        ``(I_eff + J) theta_ddot = tau - sum mu_n omega_n**2 q_n`` with ``I_eff``
+        :attr:`root_effective_inertia`, and then ``q_ddot = mu theta_ddot / (rho L) -
+        omega**2 q``. The same values as the general solve to rounding, without a matrix per
+        call (a Model Exchange host asks for thousands of right-hand sides per run).
+
+        Parameters
+        ----------
+        xi, xi_dot, joint_torque, joint_inertia
+            As :meth:`Structure.accelerations`; one joint (``joint_torque`` and
+            ``joint_inertia`` of length 1).
+
+        Examples
+        --------
+        >>> sb = SingleBeam(BeamParams())
+        >>> xi = np.array([0.3, 0.01, -0.002, 0.0005])
+        >>> fast = sb.accelerations(xi, np.zeros(4), [0.2], [0.05])
+        >>> general = Structure.accelerations(sb, xi, np.zeros(4), [0.2], [0.05])
+        >>> bool(np.allclose(fast, general, rtol=1e-12, atol=0.0))
+        True
+        """
+        (tau,) = joint_torque
+        if joint_inertia is None:
+            J = 0.0
+        else:
+            (J,) = joint_inertia
+        q = np.asarray(xi, dtype=float)[1:]
+        out = np.empty(self.n_dof)
+        out[0] = theta_ddot = ((float(tau) - float(self._mu_omega2 @ q))
+                               / (self.root_effective_inertia + float(J)))
+        out[1:] = self._mu_c * theta_ddot - self._omega2 * q
+        return out
 
     def held_input_derivatives(self, joint_torque, joint_inertia=None):
         """``f(t, x)`` with ``(M + diag(J))^-1`` computed once (M is constant here)."""

@@ -107,3 +107,26 @@ def test_held_input_derivatives_equal_the_general_ones():
             x = rng.normal(size=s.n_states) * 0.1
             np.testing.assert_allclose(f(0.0, x), s.derivatives(0.0, x, tau, J), rtol=1e-10,
                                        atol=1e-10)
+
+
+@pytest.mark.parametrize("n_modes", [1, 2, 3])
+def test_single_beam_closed_form_accelerations_are_the_general_solve(n_modes):
+    """SingleBeam.accelerations eliminates the constant modal block by hand; the base class
+    solves (M + diag(J)) xi_ddot = tau - K xi with numpy. Same values to rounding (a few ulps of
+    the largest term), with and without a hub and a joint inertia, at states from small to
+    beyond the model's range."""
+    from slewgear.beam import Structure
+
+    rng = np.random.default_rng(n_modes)
+    for hub in (0.0, 0.02):
+        sb = SingleBeam(BeamParams(n_modes=n_modes, hub_inertia=hub))
+        for scale in (1e-6, 1e-2, 1.0):
+            for J in (None, [0.0], [abs(rng.normal()) * 0.1]):
+                xi = rng.normal(size=sb.n_dof) * scale
+                tau = [rng.normal()]
+                fast = sb.accelerations(xi, np.zeros(sb.n_dof), tau, J)
+                general = Structure.accelerations(sb, xi, np.zeros(sb.n_dof), tau, J)
+                np.testing.assert_allclose(fast, general, rtol=1e-11,
+                                           atol=1e-13 * np.abs(general).max())
+    with pytest.raises(ValueError):  # one joint: a second torque is an error, not ignored
+        sb.accelerations(xi, np.zeros(sb.n_dof), [1.0, 2.0])
