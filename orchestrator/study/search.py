@@ -198,7 +198,7 @@ def compared_peaks(F, times) -> list:
     return out
 
 
-def compared_change(history, window: int) -> tuple[float, float | None]:
+def compared_change(history, window: int) -> tuple[float, int | None]:
     """The largest relative change of the compared peaks over the last ``window`` generations.
 
     Returns
