@@ -17,7 +17,7 @@ from __future__ import annotations
 from ..design.evaluation import make_task
 from ..errors import RegulatorDesignError
 from .answer import best_at
-from .fronts import front
+from .fronts import dominates, front
 from .search import objectives_of
 
 __all__ = ["logged_designs", "logged_told_designs", "run_alone"]
@@ -96,8 +96,7 @@ def logged_told_designs(family, evaluator, records, draws) -> list[dict]:
     out = []
     for rec in sorted(logged_designs(family, evaluator, records),
                       key=lambda r: objectives_of(r)):
-        p, s = objectives_of(rec)
-        if any(q <= p and t <= s and (q < p or t < s) for q, t in told):
+        if any(dominates(point, objectives_of(rec)) for point in told):
             continue
         try:
             (drawn,) = draws([rec])

@@ -17,8 +17,19 @@ import numpy as np
 
 from .search import objectives_of
 
-__all__ = ["COLUMNS", "TERM_COLUMNS", "front", "knee", "fronts_csv", "plot_fronts",
+__all__ = ["COLUMNS", "TERM_COLUMNS", "dominates", "front", "knee", "fronts_csv", "plot_fronts",
            "plot_hypervolume", "save_axes"]
+
+
+def dominates(a, b) -> bool:
+    """Whether the point ``a`` = (peak, settling time) dominates ``b`` (both minimised).
+
+    Examples
+    --------
+    >>> dominates((0.02, 3.0), (0.03, 3.0)), dominates((0.02, 3.0), (0.02, 3.0))
+    (True, False)
+    """
+    return a[0] <= b[0] and a[1] <= b[1] and (a[0] < b[0] or a[1] < b[1])
 
 
 def front(records) -> list[dict]:
@@ -30,10 +41,8 @@ def front(records) -> list[dict]:
             pts.append(rec)
     out = []
     for rec in pts:
-        p, s = objectives_of(rec)
-        dominated = any((q <= p and t <= s) and (q < p or t < s)
-                        for q, t in (objectives_of(o) for o in pts))
-        if not dominated:
+        point = objectives_of(rec)
+        if not any(dominates(objectives_of(o), point) for o in pts):
             out.append(rec)
     out.sort(key=lambda r: (objectives_of(r)[1], objectives_of(r)[0]))
     unique, last = [], None  # equal objectives (different designs): keep the first
