@@ -2,8 +2,9 @@
 
 A study of the budget, never a test. ``orchestrate study`` stops a family when the
 hypervolume of its front changed by less than ``convergence.tolerance`` over the last
-``convergence.window`` generations (:func:`orchestrator.study.search.converged_at`). The
-rule reads only the recorded hypervolume history, so a finished study's ``study.json``
+``convergence.window`` generations, and, with ``convergence.compared``, so did its compared
+peaks (:func:`orchestrator.study.search.converged_at`). The rule reads only the recorded
+history, so a finished study's ``study.json``
 tells, for any rule that would have stopped a family no later than the one it ran with, the
 generation it would have stopped at, the search evaluations that saves, and how far below
 its final value the front's hypervolume would have been. A rule that stops later than the
@@ -23,12 +24,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def stop_generation(history, tolerance: float, window: int) -> int | None:
+def stop_generation(history, tolerance: float, window: int,
+                    compared: float | None = None) -> int | None:
     """The first generation (1-based) at which the rule is met, or None within ``history``."""
     from orchestrator.study.search import converged_at
 
     for k in range(1, len(history) + 1):
-        if converged_at(history[:k], tolerance, window):
+        if converged_at(history[:k], tolerance, window, compared):
             return k
     return None
 
@@ -44,8 +46,10 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))
     study = json.loads((args.out / "study.json").read_text())
     rule = study["search"].get("convergence", {})
+    compared = rule.get("compared")  # the study's own; judged rules keep it
     print(f"{args.out / 'study.json'}: searched with tolerance {rule.get('tolerance')}, "
-          f"window {rule.get('window')}, population {study['search'].get('population')}")
+          f"window {rule.get('window')}, compared {compared}, population "
+          f"{study['search'].get('population')}")
     print(f"{'family':24s} {'rule':>14s} {'stops at':>9s} {'of':>4s} {'evaluations saved':>18s} "
           f"{'hypervolume below final':>24s}")
     for tol in args.tolerance:
@@ -57,7 +61,7 @@ def main(argv=None) -> int:
                 if not history:
                     continue
                 total += history[-1]["evaluations"]
-                g = stop_generation(history, tol, window)
+                g = stop_generation(history, tol, window, compared)
                 label = f"{tol:g} over {window}"
                 if g is None:
                     print(f"{name:24s} {label:>14s} {'-':>9s} {len(history):4d} "

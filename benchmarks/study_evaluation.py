@@ -48,19 +48,19 @@ def _general_paths(which=PATHS):
     from slewgear.gears import FreeformGear, GearLaw
     from slewgear.setpoint import SetpointProfile
 
-    fast = {"law": (FreeformGear, "ratio_and_slope", GearLaw.ratio_and_slope),
-            "setpoint": (SetpointProfile, "evaluate", None),
-            "beam": (SingleBeam, "accelerations", Structure.accelerations)}
-    kept = {name: getattr(cls, attr) for name, (cls, attr, _) in fast.items()}
-    general = {name: g for name, (_, _, g) in fast.items()}
-    general["setpoint"] = lambda self, t: kept["setpoint"](self, np.asarray(t, dtype=float))
+    fast_setpoint = SetpointProfile.evaluate
+    general = {"law": (FreeformGear, "ratio_and_slope", GearLaw.ratio_and_slope),
+               "setpoint": (SetpointProfile, "evaluate",
+                            lambda self, t: fast_setpoint(self, np.asarray(t, dtype=float))),
+               "beam": (SingleBeam, "accelerations", Structure.accelerations)}
+    kept = {name: getattr(cls, attr) for name, (cls, attr, _) in general.items()}
     for name in which:
-        cls, attr, _ = fast[name]
-        setattr(cls, attr, general[name])
+        cls, attr, path = general[name]
+        setattr(cls, attr, path)
     try:
         yield
     finally:
-        for name, (cls, attr, _) in fast.items():
+        for name, (cls, attr, _) in general.items():
             setattr(cls, attr, kept[name])
 
 
