@@ -35,6 +35,7 @@ __all__ = [
     "TabulatedGear",
     "CallableGear",
     "FreeformGear",
+    "sampled_knots",
     "FREEFORM_LAW",
     "MAX_KNOTS",
     "ConvexityReport",
@@ -369,6 +370,42 @@ Not in :data:`GEAR_LAWS`, whose two laws ``orchestrate gear --scenario`` reads."
 
 MAX_KNOTS = 8
 """Most knots of a :class:`FreeformGear` (MotorGear has ``knot[1]`` .. ``knot[MAX_KNOTS]``)."""
+
+
+def sampled_knots(gear: GearLaw, n_knots: int, theta_max: float | None = None) -> np.ndarray:
+    """The knots of the free-form law through ``gear``'s ratio at ``n_knots`` equal angles.
+
+    :class:`FreeformGear` puts its knots at ``linspace(0, theta_max, n_knots)``; these are
+    ``gear``'s ratios there, so ``FreeformGear(sampled_knots(gear, n))`` is ``gear`` at its
+    knots and PCHIP between them (the free-form family's nearest design to a law of another
+    family, for example a hyperbolic one, to start a search from).
+
+    Parameters
+    ----------
+    gear : GearLaw
+        Any law.
+    n_knots : int
+        2 to :data:`MAX_KNOTS`.
+    theta_max : float, optional
+        The free-form law's slew range [rad] (default: ``gear``'s). Beyond ``gear``'s range
+        its ratio is held (the range rule of :class:`GearLaw`).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``n_knots`` ratios, monotone when ``gear`` is.
+
+    Examples
+    --------
+    >>> g = HyperbolicGear(0.14, 1.81692)
+    >>> k = sampled_knots(g, 4)
+    >>> bool(abs(k[0] - 1.81692 / 0.14) < 1e-9 and abs(k[3] - g.ratio(SLEW_RANGE)) < 1e-12)
+    True
+    """
+    if not 2 <= int(n_knots) <= MAX_KNOTS or int(n_knots) != n_knots:
+        raise ParameterError("n_knots", f"2 to {MAX_KNOTS} knots", n_knots)
+    end = gear.theta_max if theta_max is None else float(theta_max)
+    return np.asarray(gear.ratio(np.linspace(0.0, end, int(n_knots))), dtype=float)
 
 
 class FreeformGear(GearLaw):

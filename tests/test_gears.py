@@ -242,11 +242,30 @@ def test_freeform_law_is_monotone_between_its_knots():
     np.testing.assert_allclose(g.ratio_derivative(t), fd, rtol=1e-6)
 
 
+def test_sampled_knots_are_the_law_at_the_free_form_knots():
+    from slewgear.gears import FreeformGear, ParameterError, sampled_knots
+
+    h = HyperbolicGear(0.25, 2.0)
+    k = sampled_knots(h, 4)
+    # the free-form law's knots are equally spaced on the slew: c2 / (c1 + j pi / 6)
+    np.testing.assert_allclose(k, [2.0 / (0.25 + j * np.pi / 6) for j in range(4)],
+                               rtol=1e-14)
+    g = FreeformGear(k)
+    np.testing.assert_allclose(g.ratio(g.angles), h.ratio(g.angles), rtol=1e-14)
+    # a shorter free-form range samples the law there; a longer one holds its last ratio
+    np.testing.assert_allclose(sampled_knots(h, 3, np.pi / 4),
+                               h.ratio(np.array([0.0, np.pi / 8, np.pi / 4])), rtol=1e-14)
+    assert sampled_knots(h, 2, np.pi)[1] == pytest.approx(float(h.ratio(np.pi / 2)))
+    for bad in (1, 9, 2.5):
+        with pytest.raises(ParameterError, match="n_knots"):
+            sampled_knots(h, bad)
+
+
 def test_freeform_law_agrees_loosely_with_the_hyperbolic_law_it_samples():
-    from slewgear.gears import FreeformGear
+    from slewgear.gears import FreeformGear, sampled_knots
 
     h = HyperbolicGear(0.153083, 1.81478)
-    g = FreeformGear(h.ratio(np.linspace(0, np.pi / 2, 7)))
+    g = FreeformGear(sampled_knots(h, 7))
     th = np.linspace(0, np.pi / 2, 401)
     # 7 knots on a law that falls 11x over the range, most of it in the first interval:
     # PCHIP of log N_g is within 6 % there (measured 5.8 %), far closer elsewhere
