@@ -100,6 +100,8 @@ def test_shipped_two_beam_and_dc_studies_resolve():
             {"draws": 4, "seed": 2, "corners": freq}]
         assert spec.robustness["seed"] != 2
         assert spec.robustness["corners"] == freq
+        # started from this study's nominal free-form and convex hyperbolic fronts
+        assert spec.families[-1].start_from == ("freeform_convex", "hyperbolic_convex")
         # the free-ratio circular baseline varies every drive's step-down box; on the DC drive
         # its LQR is designed on the drive plant at that ratio
         ratio = next(f for f in spec.families if f.name == "shaping_ratio").problem
@@ -476,6 +478,53 @@ def test_a_warm_started_study_asks_for_the_files_designs_and_replays_them(tmp_pa
     capsys.readouterr()
     assert study_main(args + ["--resume", "--warm-start", str(other)]) == 2
     assert "another --seed" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_family_started_from_an_earlier_front_asks_for_its_designs(tmp_path, capsys):
+    """start_from: the free-form family's first generation holds the hyperbolic front's
+    designs as the free-form laws through their ratios at the knots; the start is kept
+    beside the log and replayed on --resume, and without its source it is refused."""
+    import math
+
+    path = tiny(tmp_path, families=("hyperbolic", "freeform_convex"))
+    raw = json.loads(path.read_text())
+    raw["study"]["families"]["freeform_convex"]["start_from"] = ["hyperbolic"]
+    path.write_text(json.dumps(raw))
+    out = tmp_path / "out"
+    args = [str(path), "--out", str(out), "--workers", "0", "--no-progress"]
+    assert study_main(args) == 0
+    result = json.loads((out / "study.json").read_text())
+    from orchestrator.study.warm import read_fronts
+
+    hyperbolic = [r for r in read_fronts(out / "fronts.csv") if r["family"] == "hyperbolic"]
+    started = result["families"]["freeform_convex"]["warm_start"]
+    assert started["sources"] == ["front of hyperbolic (start_from)"]
+    assert started["rows"] == len(hyperbolic) > 0
+    assert started["designs"] == started["rows"] - started["outside_box"] > 0
+    logged = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
+    knots = [[r["design"][f"drive.knot[{j}]"] for j in range(1, 5)] for r in logged
+             if "drive.knot[1]" in r.get("design", {})]
+    asked = 0
+    for r in hyperbolic:
+        c1, c2 = r["values"]["drive.c1"], r["values"]["drive.c2"]
+        want = [c2 / (c1 + (j - 1) * math.pi / 6) for j in range(1, 5)]
+        asked += any(k == pytest.approx(want, rel=1e-9) for k in knots)
+    assert asked == started["designs"]
+    assert (out / "warm_start" / "freeform_convex_seed3.json").exists()
+    assert "`front of hyperbolic (start_from)`" in (out / "report.md").read_text()
+    before = (out / "evaluations.jsonl").read_text()
+    assert study_main(args + ["--resume", "--replay-only"]) == 0  # the stored start
+    assert (out / "evaluations.jsonl").read_text() == before
+    again = json.loads((out / "study.json").read_text())["families"]["freeform_convex"]
+    assert again["hypervolume"] == result["families"]["freeform_convex"]["hypervolume"]
+    capsys.readouterr()
+    fresh = tmp_path / "fresh"
+    assert study_main([str(path), "--out", str(fresh), "--workers", "0", "--families",
+                       "freeform_convex"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "starts from the front of hyperbolic" in err[0]
+    assert not fresh.exists()
 
 
 @pytest.mark.slow

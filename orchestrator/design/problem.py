@@ -244,6 +244,21 @@ class DesignProblem:
         info = read_description(instance.fmu).variables.get(var)
         return None if info is None else info.start
 
+    def gears(self, design: dict) -> dict:
+        """The gear law of each drive of the reference at ``design``: instance -> GearLaw.
+
+        Built by the drive's own component (:func:`slewgear.gears.gear_from_parameters`), so
+        a design's law is the one its MotorGear FMU simulates.
+
+        Raises
+        ------
+        slewgear.params.ParameterError
+            When the design's gear parameters give no law (naming the parameter).
+        """
+        params = {k: v for k, v in design.items() if not k.startswith(LQR_INSTANCE + ".")}
+        return {d: self._component(d, params, keep_variants=False).gear
+                for d in self.scenario.reference["drives"]}
+
     def _drives(self, params):
         """The reference's drive components at the design's parameters."""
         return [self._component(d, params, keep_variants=False)

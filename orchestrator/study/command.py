@@ -33,6 +33,8 @@ from .robust_search import SearchDraws, judged_front, told_view
 from .robustness import design_draws, plot_robustness, run_robustness, summary
 from .search import run_family
 from .section import accurate_evaluation, family_raw, study_objective, study_spec
+from .start_from import labels as start_labels
+from .start_from import pooled_start
 from .warm import WarmStartError, load_or_make, read_fronts
 from .warm import save as save_warm_start
 
@@ -321,16 +323,45 @@ def _robustness_subjects(spec, knees: dict, answers: list, fronts: dict, out: Pa
 
 
 def _warm_starts(args, spec, out: Path) -> dict:
-    """Family -> its first generation (stored, or from ``--warm-start``); refused if bad."""
-    sources = [str(Path(p)) for p in args.warm_start]
+    """Family -> its first generation (stored, or from ``--warm-start``); refused if bad.
+
+    A family with ``start_from`` and no stored start gets one ``"pending"``: it is made from
+    its sources' fronts once they are searched (:func:`_start`).
+    """
+    files = [str(Path(p)) for p in args.warm_start]
+    running = {f.name for f in spec.families}
     try:
-        rows = [r for p in sources for r in read_fronts(p)]
-        starts = {f.name: load_or_make(out, f, int(spec.search["seed"]),
-                                       int(spec.search["population"]), rows, sources,
-                                       args.resume) for f in spec.families}
+        rows = [r for p in files for r in read_fronts(p)]
+        starts = {}
+        for f in spec.families:
+            starts[f.name] = start = load_or_make(
+                out, f, int(spec.search["seed"]), int(spec.search["population"]), rows,
+                files, args.resume, start_labels(f))
+            if start is not None and start["new"] and f.start_from:
+                missing = [s for s in f.start_from if s not in running]
+                if missing:
+                    raise _Refused(
+                        f"{_PROG}: {f.name} starts from the front of {', '.join(missing)} "
+                        f"(study.families.{f.name}.start_from): run it in the same study "
+                        f"(--families {','.join([*missing, f.name])})")
+                start["pending"] = True
     except WarmStartError as exc:
         raise _Refused(f"{_PROG}: --warm-start: {exc}") from None
     return {name: s for name, s in starts.items() if s is not None}
+
+
+def _start(spec, fam, starts: dict, fronts: dict, out: Path):
+    """``fam``'s first generation: a pending ``start_from`` one made now and kept."""
+    start = starts.get(fam.name)
+    if start is None or not start.get("pending"):
+        return start
+    fams = {f.name: f for f in spec.families}
+    seed = int(spec.search["seed"])
+    start = pooled_start(fam, {n: (fams[n], fronts[n]) for n in fam.start_from},
+                         int(spec.search["population"]), seed, warm=start)
+    save_warm_start(out, fam, seed, start)
+    starts[fam.name] = start
+    return start
 
 
 def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
@@ -344,7 +375,8 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
                              log_only=args.replay_only))
         runs[fam.name] = run = run_family(fam, ev, spec.search, spec.reference, progress,
                                           on_generation=clock.save,
-                                          warm_start=starts.get(fam.name), draws=draws,
+                                          warm_start=_start(spec, fam, starts, fronts, out),
+                                          draws=draws,
                                           comparison=spec.comparison)
         # a robust search's front is judged by its draws: designs logged without them
         # (another family's) cannot join it, those an earlier run drew can
@@ -481,7 +513,7 @@ def study_main(argv=None) -> int:
         except LogError as exc:
             raise _Refused(f"{_PROG}: {exc}") from None
         for fam in spec.families:
-            if starts.get(fam.name, {}).get("new"):
+            if starts.get(fam.name, {}).get("new") and not starts[fam.name].get("pending"):
                 save_warm_start(out, fam, int(spec.search["seed"]), starts[fam.name])
         clock = _Clock(out, spec, previous)
         clock.save()

@@ -76,6 +76,9 @@ class Family:
         list, empty when none is given): the family is
         searched for its latest settling over that many draws of the plant
         (:mod:`orchestrator.study.robust_search`); None for a nominal search.
+    start_from : tuple of str
+        Families earlier in the file whose re-simulated fronts make this family's first
+        generation (:mod:`orchestrator.study.start_from`); empty for a random one.
     """
 
     name: str
@@ -86,6 +89,7 @@ class Family:
     contains: tuple = ()
     contains_at: dict = field(default_factory=dict)
     robust: dict | None = None
+    start_from: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -504,6 +508,30 @@ def _robust_settling(families: list, study: dict, robustness: dict, problems: li
     return out
 
 
+def _start_from(families: list, declared: list, problems: list) -> list:
+    """The families with their ``start_from`` checked: each an earlier family, named once.
+
+    An earlier family is searched first in a run, so its front is there when this family's
+    first generation is made.
+    """
+    out = []
+    for fam in families:
+        names = list(fam.spec.get("start_from", []))
+        before = declared[:declared.index(fam.name)]
+        for i, other in enumerate(names):
+            path = f"$.study.families.{fam.name}.start_from[{i}]"
+            if other in names[:i]:
+                problems.append(Problem(path, f"expected each family once but found {other!r} "
+                                              f"again"))
+            elif other not in before:
+                where = (f"one of the families before it ({', '.join(before)})" if before
+                         else "a family before it, and it is the first")
+                problems.append(Problem(path, f"expected {where}, searched first so that its "
+                                              f"front starts {fam.name}, but found {other!r}"))
+        out.append(replace(fam, start_from=tuple(dict.fromkeys(names))))
+    return out
+
+
 def study_spec(scenario: Scenario) -> StudySpec:
     """Check the scenario's ``study`` section against the FMUs and resolve every family.
 
@@ -536,6 +564,7 @@ def study_spec(scenario: Scenario) -> StudySpec:
         if problem is not None and accurate is not None:
             families.append(Family(name, fam, problem, monotone, accurate))
     families = _with_contains(families, list(study["families"]), problems)
+    families = _start_from(families, list(study["families"]), problems)
     reference = _reference(study, families, problems)
     problems += robustness_values(scenario, study.get("robustness", {}).get(
         "parameters", ROBUSTNESS_DEFAULTS["parameters"]))[1]

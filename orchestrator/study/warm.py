@@ -186,17 +186,25 @@ def stored_start(out: Path, family, seed: int) -> Path:
 
 
 def load_or_make(out: Path, family, seed: int, population: int, rows, sources,
-                 resume: bool) -> dict | None:
+                 resume: bool, start_from=()) -> dict | None:
     """The warm start of ``family``: the stored one on ``--resume``, or one made from ``rows``.
 
     Nothing is written: :func:`save` keeps a new one (``"new"`` is True) once the study's
     directory is made, so that a refused start leaves nothing behind.
 
+    Parameters
+    ----------
+    start_from : sequence of str, optional
+        The labels of the family's ``start_from`` fronts
+        (:func:`orchestrator.study.start_from.labels`): a stored start must end with them,
+        and a new one is made (from ``rows`` alone, to be completed from those fronts) even
+        without a file.
+
     Returns
     -------
     dict or None
         From :func:`first_generation`, or None when there is neither a stored start nor a
-        file (a random first generation).
+        file nor a ``start_from`` (a random first generation).
 
     Raises
     ------
@@ -222,13 +230,15 @@ def load_or_make(out: Path, family, seed: int, population: int, rows, sources,
             raise WarmStartError(f"{path}: not the warm start of {family.name} with a "
                                  f"population of at least {population} and {n} variables; "
                                  f"move it away or search with another --seed")
-        if sources and [str(s) for s in sources] != start["sources"]:
+        given, own, kept = [str(s) for s in sources], list(start_from), start["sources"]
+        files = kept[:len(kept) - len(own)]
+        if kept[len(files):] != own or (given and files != given):
             raise WarmStartError(f"{path}: {family.name} with seed {seed} was started from "
-                                 f"{', '.join(map(str, start['sources']))}; search with "
+                                 f"{', '.join(map(str, kept)) or 'nothing'}; search with "
                                  f"another --seed to start it from "
-                                 f"{', '.join(map(str, sources))}")
+                                 f"{', '.join(given + own)}")
         return {**start, "new": False}
-    if not sources:
+    if not sources and not start_from:
         return None
     return {**first_generation(family, rows, population, seed, sources), "new": True}
 
