@@ -373,7 +373,7 @@ def _connect(args):
     try:
         cluster.check_workers(client)
     except BaseException:
-        _close(client)
+        optimizer.close_client(client)
         raise
     if kw.get("dashboard"):
         print(f"dask dashboard: {client.dashboard_link}", file=sys.stderr)
@@ -492,14 +492,6 @@ def _report(args, problem, result, client, out: Path, stop) -> int:
     return EXIT_OK if result.best is not None else EXIT_FAILURE
 
 
-def _close(client) -> None:
-    if client is not None:
-        cluster = client.cluster
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
 def optimize_main(argv=None) -> int:
     """Run ``orchestrate optimize``; see ``--help``."""
     args = _parser().parse_args(argv)
@@ -541,4 +533,4 @@ def optimize_main(argv=None) -> int:
         stop.restore()
         if log is not None:
             log.close()
-        _close(client)
+        optimizer.close_client(client)

@@ -46,7 +46,8 @@ from . import cluster
 from .evaluation import evaluate, make_task
 
 __all__ = ["FAILED_VALUE", "LOCAL_DASHBOARD", "BudgetExhausted", "Evaluator", "LogEnded",
-           "OptimizeResult", "fd_points", "optimize", "start_client"]
+           "OptimizeResult", "fd_points", "optimize", "start_client",
+           "close_client"]
 
 FAILED_VALUE = 1e10
 """Objective the gradient methods see for a design that could not be simulated."""
@@ -110,6 +111,18 @@ def start_client(scheduler: str | None = None, workers: int | None = None,
                            host="127.0.0.1", dashboard_address=dashboard,
                            worker_dashboard_address=None, silence_logs=logging.ERROR)
     return Client(cluster)
+
+
+def close_client(client) -> None:
+    """Close a client of :func:`start_client`, and the local cluster it started (if any).
+
+    ``None`` (no cluster: evaluations in this process) is accepted and does nothing.
+    """
+    if client is not None:
+        local = client.cluster
+        client.close()
+        if local is not None:
+            local.close()
 
 
 def fmu_hashes(scenario) -> dict[str, str]:

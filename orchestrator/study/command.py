@@ -480,17 +480,9 @@ def _connect(args):
     try:
         cluster.check_workers(client)
     except BaseException:
-        _close(client)
+        optimizer.close_client(client)
         raise
     return client
-
-
-def _close(client) -> None:
-    if client is not None:
-        c = client.cluster
-        client.close()
-        if c is not None:
-            c.close()
 
 
 def study_main(argv=None) -> int:
@@ -538,4 +530,4 @@ def study_main(argv=None) -> int:
         stop.restore()
         if log is not None:
             log.close()
-        _close(client)
+        optimizer.close_client(client)
