@@ -140,6 +140,11 @@ def _cut_short(d, tmp):
     return json.dumps(d, indent=2).splitlines()[0] + ' "name": "x"\n'
 
 
+def _cut_in_a_string(d, tmp):
+    text = json.dumps(d, indent=2)
+    return text[:text.index('"outputs"') + 5]  # a file cut short inside a key
+
+
 def _duplicate(d, tmp):
     text = json.dumps(d, indent=2)
     return text.replace('"instances": {', '"instances": {"beam": {"fmu": "FlexBeam"},', 1)
@@ -177,6 +182,10 @@ BAD = [
                  id="json-syntax"),
     pytest.param(_cut_short, "$", r"invalid JSON at line 2, column 1: expected ',' delimiter "
                  r"but found the end of the file", id="json-cut-short"),
+    pytest.param(_cut_in_a_string, "$", r"invalid JSON at line \d+, column \d+: expected "
+                 r"the string that starts here to end with a double quote on its line but "
+                 r"found '\"outp'",
+                 id="json-open-string"),
     pytest.param(_duplicate, "$.instances.beam", "duplicate key 'beam'", id="duplicate-key"),
     pytest.param(_set("experiment", "step", value=float("nan")), "$.experiment.step",
                  "expected a finite number but found NaN", id="nan-number"),

@@ -133,11 +133,30 @@ def syntax_message(exc: json.JSONDecodeError) -> str:
         found = "the end of the file"
     else:
         found = "the end of the line"
-    expected = exc.msg[:1].lower() + exc.msg[1:]
-    expected = expected.replace("expecting ", "").replace(" enclosed in double quotes",
-                                                           " in double quotes")
-    return (f"invalid JSON at line {exc.lineno}, column {exc.colno}: expected {expected} "
-            f"but found {found}")
+    where = f"invalid JSON at line {exc.lineno}, column {exc.colno}"
+    if exc.msg.startswith("Expecting "):
+        expected = exc.msg.removeprefix("Expecting ").replace(" enclosed in double quotes",
+                                                              " in double quotes")
+        return f"{where}: expected {expected} but found {found}"
+    # the decoder's other messages name a fault: say what it expected there instead
+    fault = exc.msg.split(" at")[0].strip()
+    if fault == "Invalid control character" and exc.doc[exc.pos:exc.pos + 1] in "\r\n":
+        fault = "line end in a string"  # a string the end of its line cuts short
+    expected = _EXPECTED.get(fault, exc.msg[:1].lower() + exc.msg[1:])
+    return f"{where}: expected {expected} but found {found}"
+
+
+_EXPECTED = {
+    "Unterminated string starting": "the string that starts here to end with a double quote "
+                                    "on its line",
+    "line end in a string": "a double quote closing the string before the end of its line",
+    "Invalid control character": "a tab or a newline in a string written as \\t or \\n",
+    "Invalid \\escape": "one of JSON's escapes (\\\" \\\\ \\/ \\b \\f \\n \\r \\t "
+                        "\\uXXXX)",
+    "Extra data": "the end of the file after the top-level object",
+}
+"""What json's messages that are not "Expecting ..." expected, in our words (keyed by their
+text before "at")."""
 
 
 class JsonObject(dict):
