@@ -194,12 +194,16 @@ def _warm(fams) -> list[str]:
     used = {f: e["warm_start"] for f, e in fams.items() if e.get("warm_start")}
     if not used:
         return []
-    lines = ["First generation from earlier fronts (`--warm-start`): the family's "
-             "non-dominated designs of the files inside its current box (each simulated again; "
-             "with those of the families it contains, at their values of the variables they "
-             "do not vary), filled at random up to a population.", "",
-             "| family | designs in the first generation | rows (its own and of the families "
-             "it contains) | outside the box | files |", "|---|---|---|---|---|"]
+    lines = ["First generation from earlier fronts: with `--warm-start`, the family's "
+             "non-dominated designs of the files inside its current box (with those of the "
+             "families it contains, at their values of the variables they do not vary); with "
+             "`start_from`, every design of the named families' re-simulated fronts of this "
+             "study that is a design of this family inside its box (a hyperbolic law as the "
+             "free-form law through its ratios at the knots). Each is simulated again; the "
+             "generation is filled at random up to a population.", "",
+             "| family | designs in the first generation | rows (its own, of the families "
+             "it contains, of the fronts it starts from) | outside the box | from |",
+             "|---|---|---|---|---|"]
     for fam, w in used.items():
         files = ", ".join(f"`{s}`" for s in w["sources"])
         lines.append(f"| {fam} | {w['designs']} | {w['rows']} | {w['outside_box']} | "
