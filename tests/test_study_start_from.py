@@ -122,3 +122,32 @@ def test_start_from_names_earlier_families_once():
                                                                   "regulator"]
     spec = study_spec(parse_scenario(good, SHIPPED))
     assert spec.families[-1].start_from == ("hyperbolic_convex", "regulator")
+
+
+def test_a_kept_start_is_replayed_only_for_the_same_sources(families, tmp_path):
+    """--resume: the start kept beside the log is used when it was made from this family's
+    start_from fronts (and the same files, when files are given), refused otherwise."""
+    from orchestrator.study.warm import WarmStartError, load_or_make, save
+
+    free = copy.copy(families["freeform_convex"])
+    object.__setattr__(free, "start_from", ("hyperbolic_convex",))
+    n = len(free.problem.variables)
+    X = np.random.default_rng(1).random((4, n)).tolist()
+    own = labels(free)
+
+    def kept(sources):
+        save(tmp_path, free, 1, {"sources": sources, "rows": 1, "outside_box": 0,
+                                 "designs": 1, "X": X})
+
+    kept(["a.csv", *own])
+    for files in ([], ["a.csv"]):  # the files may be left out on --resume
+        start = load_or_make(tmp_path, free, 1, 4, [], files, True, own)
+        assert start["X"] == X and not start["new"]
+    with pytest.raises(WarmStartError, match="another --seed"):
+        load_or_make(tmp_path, free, 1, 4, [], ["b.csv"], True, own)
+    kept(["a.csv"])  # made before the family started from a front
+    with pytest.raises(WarmStartError, match="front of hyperbolic_convex"):
+        load_or_make(tmp_path, free, 1, 4, [], [], True, own)
+    # a new one: nothing kept yet, no file, the fronts to come
+    fresh = load_or_make(tmp_path / "new", free, 1, 4, [], [], False, own)
+    assert fresh["new"] and fresh["designs"] == 0 and fresh["sources"] == []
