@@ -116,7 +116,7 @@ def test_start_from_names_earlier_families_once():
     found = {p.path: p.message for p in info.value.problems}
     assert "again" in found["$.study.families.freeform_convex.start_from[1]"]
     assert "'freeform_convex'" in found["$.study.families.freeform_convex.start_from[2]"]
-    assert "it is the first" in found["$.study.families.regulator.start_from[0]"]
+    assert "regulator is the first family" in found["$.study.families.regulator.start_from[0]"]
     good = json.loads(SHIPPED.read_text())
     good["study"]["families"]["freeform_convex"]["start_from"] = ["hyperbolic_convex",
                                                                   "regulator"]

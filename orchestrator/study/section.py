@@ -523,11 +523,16 @@ def _start_from(families: list, declared: list, problems: list) -> list:
             if other in names[:i]:
                 problems.append(Problem(path, f"expected each family once but found {other!r} "
                                               f"again"))
+            elif not before:
+                problems.append(Problem(path, f"expected no start_from, since {fam.name} is "
+                                              f"the first family and it is the first searched "
+                                              f"(a start is the front of a family searched "
+                                              f"before it), but found {other!r}"))
             elif other not in before:
-                where = (f"one of the families before it ({', '.join(before)})" if before
-                         else "a family before it, and it is the first")
-                problems.append(Problem(path, f"expected {where}, searched first so that its "
-                                              f"front starts {fam.name}, but found {other!r}"))
+                problems.append(Problem(path, f"expected one of the families before it "
+                                              f"({', '.join(before)}), searched first so that "
+                                              f"its front can start {fam.name}, but found "
+                                              f"{other!r}"))
         out.append(replace(fam, start_from=tuple(dict.fromkeys(names))))
     return out
 
