@@ -63,6 +63,11 @@ def test_a_design_outside_the_box_or_of_another_kind_is_left_out(families):
     # the regulator's weights in the hyperbolic family: its own c1, c2 (the FMU's, inside)
     into = mapped_design(hyp, families["regulator"], Q)
     assert into == {**Q, "drive.c1": 0.153083, "drive.c2": 1.81478}
+    # a contained family's design at the value the contains entry states (the 1:1 drive's
+    # N_p), not the FMU's own 0 (which the drive reads as K_t/R_a, outside the box)
+    ratio = families["shaping_ratio"]
+    assert mapped_design(ratio, families["shaping"], shaping)["drive.Np"] == \
+        ratio.contains_at["shaping"]["drive.Np"]
 
 
 def test_a_pooled_start_keeps_every_front_whole_each_design_once(families):

@@ -17,8 +17,9 @@ design of this family:
   (:func:`slewgear.gears.sampled_knots`): a hyperbolic design becomes the free-form law
   through its ratios at the knots, and that drive's ``c1``, ``c2`` and ``gear_law`` are
   replaced by them;
-- every other variable of this family takes the source's value of it (its scenario's
-  parameter, else the FMU's start value).
+- every other variable of this family takes the source's value of it: the value this
+  family's ``contains`` entry states for the source, else its scenario's parameter, else the
+  FMU's start value (``shaping`` in ``shaping_ratio`` at the 1:1 drive's N_p, not the FMU's 0).
 
 A design is left out (and counted) when a value falls outside this family's box, or when the
 source varies a variable this family does not and the knots do not replace (a set-point
@@ -112,9 +113,10 @@ def mapped_design(family, source, design: dict) -> dict | None:
     mine = {v.name: v for v in family.problem.variables}
     if set(design) - set(mine) - replaced:
         return None  # the source varies something this family holds fixed: another design
+    stated = family.contains_at.get(source.name, {})  # where its own value means another
     out = {}
     for name, variable in mine.items():
-        value = values.get(name, source.problem.fixed_value(name))
+        value = values.get(name, stated.get(name, source.problem.fixed_value(name)))
         if value is None:
             return None
         if variable.choices:
