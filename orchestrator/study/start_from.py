@@ -42,6 +42,7 @@ from slewgear.gears import FREEFORM_LAW, sampled_knots
 from slewgear.params import ParameterError
 
 from .search import to_unit_cube
+from .warm import filled, value_in_box
 
 __all__ = ["source_label", "labels", "knot_drives", "mapped_design", "pooled_start"]
 
@@ -117,11 +118,8 @@ def mapped_design(family, source, design: dict) -> dict | None:
     out = {}
     for name, variable in mine.items():
         value = values.get(name, stated.get(name, source.problem.fixed_value(name)))
+        value = None if value is None else value_in_box(variable, value)
         if value is None:
-            return None
-        if variable.choices:
-            value = int(value) if value == int(value) else value
-        if not variable.holds(value):
             return None
         out[name] = value
     return out
@@ -153,7 +151,6 @@ def pooled_start(family, sources: dict, population: int, seed: int,
         (of those, the ones left out), ``designs`` and ``X`` (the designs, then random
         points up to ``population``).
     """
-    n_vars = len(family.problem.variables)
     chosen = [] if warm is None else [np.asarray(x, dtype=float)
                                       for x in warm["X"][:warm["designs"]]]
     rows = 0 if warm is None else warm["rows"]
@@ -171,9 +168,7 @@ def pooled_start(family, sources: dict, population: int, seed: int,
             if tuple(x) not in seen:
                 seen.add(tuple(x))
                 chosen.append(x)
-    X = np.random.default_rng(seed).random((max(population, len(chosen)), n_vars))
-    for i, x in enumerate(chosen):
-        X[i] = x
+    X = filled(family, chosen, population, seed)
     own = labels(family)
     files = [] if warm is None else [s for s in warm["sources"] if s not in own]
     return {"sources": files + own, "rows": rows, "outside_box": refused,

@@ -34,8 +34,8 @@ from .fronts import TERM_COLUMNS
 from .search import to_unit_cube
 from .section import TIP_PEAK, TIP_SETTLING
 
-__all__ = ["WarmStartError", "read_fronts", "first_generation", "stored_start",
-           "load_or_make", "save", "PEAK_COLUMN", "SETTLING_COLUMN"]
+__all__ = ["WarmStartError", "read_fronts", "first_generation", "filled", "value_in_box",
+           "stored_start", "load_or_make", "save", "PEAK_COLUMN", "SETTLING_COLUMN"]
 
 PEAK_COLUMN = TERM_COLUMNS[TIP_PEAK]
 SETTLING_COLUMN = TERM_COLUMNS[TIP_SETTLING]
@@ -106,8 +106,8 @@ def read_fronts(path) -> list[dict]:
     return out
 
 
-def _value(variable, v):
-    """A file's value as the variable's (a categorical one's choice), or None outside the box."""
+def value_in_box(variable, v):
+    """A value as the variable's (a categorical one's choice), or None outside its box."""
     if variable.choices:
         v = int(v) if v == int(v) else v
     return v if variable.holds(v) else None
@@ -154,7 +154,7 @@ def first_generation(family, rows, population: int, seed: int, sources) -> dict:
         values = {**r["values"], **fixed}
         design = {}
         for v in variables:
-            value = None if v.name not in values else _value(v, values[v.name])
+            value = None if v.name not in values else value_in_box(v, values[v.name])
             if value is None:
                 break
             design[v.name] = value
@@ -173,11 +173,22 @@ def first_generation(family, rows, population: int, seed: int, sources) -> dict:
                 seen.add(key)
                 unique.append(k)
         chosen = [k[2] for k in unique]
-    X = np.random.default_rng(seed).random((max(population, len(chosen)), len(variables)))
-    for i, design in enumerate(chosen):
-        X[i] = to_unit_cube(family, design)
+    X = filled(family, [to_unit_cube(family, design) for design in chosen], population, seed)
     return {"sources": [str(s) for s in sources], "rows": len(mine),
             "outside_box": len(mine) - len(kept), "designs": len(chosen), "X": X.tolist()}
+
+
+def filled(family, points, population: int, seed: int) -> np.ndarray:
+    """A first generation: ``points`` (NSGA-II's unit cube), then the seed's random points.
+
+    At least ``population`` rows, one column per variable of ``family``; the random fill is
+    drawn from ``seed`` whatever the points, so a start replays from its seed.
+    """
+    n = len(family.problem.variables)
+    X = np.random.default_rng(seed).random((max(population, len(points)), n))
+    for i, x in enumerate(points):
+        X[i] = x
+    return X
 
 
 def stored_start(out: Path, family, seed: int) -> Path:
