@@ -133,17 +133,16 @@ def syntax_message(exc: json.JSONDecodeError) -> str:
         found = "the end of the file"
     else:
         found = "the end of the line"
-    where = f"invalid JSON at line {exc.lineno}, column {exc.colno}"
     if exc.msg.startswith("Expecting "):
         expected = exc.msg.removeprefix("Expecting ").replace(" enclosed in double quotes",
                                                               " in double quotes")
-        return f"{where}: expected {expected} but found {found}"
-    # the decoder's other messages name a fault: say what it expected there instead
-    fault = exc.msg.split(" at")[0].strip()
-    if fault == "Invalid control character" and exc.doc[exc.pos:exc.pos + 1] in "\r\n":
-        fault = "line end in a string"  # a string the end of its line cuts short
-    expected = _EXPECTED.get(fault, exc.msg[:1].lower() + exc.msg[1:])
-    return f"{where}: expected {expected} but found {found}"
+    else:  # the decoder's other messages name a fault: say what it expected there instead
+        fault = exc.msg.split(" at")[0].strip()
+        if fault == "Invalid control character" and exc.doc[exc.pos:exc.pos + 1] in "\r\n":
+            fault = "line end in a string"  # a string the end of its line cuts short
+        expected = _EXPECTED.get(fault, exc.msg[:1].lower() + exc.msg[1:])
+    return (f"invalid JSON at line {exc.lineno}, column {exc.colno}: expected {expected} "
+            f"but found {found}")
 
 
 _EXPECTED = {
