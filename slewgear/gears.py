@@ -35,6 +35,7 @@ __all__ = [
     "TabulatedGear",
     "CallableGear",
     "FreeformGear",
+    "knot_angles",
     "sampled_knots",
     "FREEFORM_LAW",
     "MAX_KNOTS",
@@ -372,10 +373,28 @@ MAX_KNOTS = 8
 """Most knots of a :class:`FreeformGear` (MotorGear has ``knot[1]`` .. ``knot[MAX_KNOTS]``)."""
 
 
+def knot_angles(n_knots: int, theta_max: float) -> np.ndarray:
+    """The angles [rad] of a :class:`FreeformGear`'s knots: ``n_knots`` equal steps over the range.
+
+    Parameters
+    ----------
+    n_knots : int
+        The number of knots.
+    theta_max : float
+        The law's slew range [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        ``theta_k = k theta_max / (n_knots - 1)``, k = 0 .. n_knots - 1.
+    """
+    return np.linspace(0.0, float(theta_max), int(n_knots))
+
+
 def sampled_knots(gear: GearLaw, n_knots: int, theta_max: float | None = None) -> np.ndarray:
     """The knots of the free-form law through ``gear``'s ratio at ``n_knots`` equal angles.
 
-    :class:`FreeformGear` puts its knots at ``linspace(0, theta_max, n_knots)``; these are
+    :class:`FreeformGear` puts its knots at :func:`knot_angles`; these are
     ``gear``'s ratios there, so ``FreeformGear(sampled_knots(gear, n))`` is ``gear`` at its
     knots and PCHIP between them (the free-form family's nearest design to a law of another
     family, for example a hyperbolic one, to start a search from).
@@ -405,7 +424,7 @@ def sampled_knots(gear: GearLaw, n_knots: int, theta_max: float | None = None) -
     if not 2 <= int(n_knots) <= MAX_KNOTS or int(n_knots) != n_knots:
         raise ParameterError("n_knots", f"2 to {MAX_KNOTS} knots", n_knots)
     end = gear.theta_max if theta_max is None else float(theta_max)
-    return np.asarray(gear.ratio(np.linspace(0.0, end, int(n_knots))), dtype=float)
+    return np.asarray(gear.ratio(knot_angles(n_knots, end)), dtype=float)
 
 
 class FreeformGear(GearLaw):
@@ -456,7 +475,7 @@ class FreeformGear(GearLaw):
             raise ParameterError(f"knot[{k}]", "monotone knots (all non-increasing or all "
                                  "non-decreasing)", float(values[k - 1]))
         self.knots = values
-        self.angles = np.linspace(0.0, self.theta_max, values.size)
+        self.angles = knot_angles(values.size, self.theta_max)
         from scipy.interpolate import PchipInterpolator  # imported by the laws that use it
 
         self._log = PchipInterpolator(self.angles, np.log(values))

@@ -243,7 +243,7 @@ def test_freeform_law_is_monotone_between_its_knots():
 
 
 def test_sampled_knots_are_the_law_at_the_free_form_knots():
-    from slewgear.gears import FreeformGear, ParameterError, sampled_knots
+    from slewgear.gears import FreeformGear, ParameterError, knot_angles, sampled_knots
 
     h = HyperbolicGear(0.25, 2.0)
     k = sampled_knots(h, 4)
@@ -251,6 +251,8 @@ def test_sampled_knots_are_the_law_at_the_free_form_knots():
     np.testing.assert_allclose(k, [2.0 / (0.25 + j * np.pi / 6) for j in range(4)],
                                rtol=1e-14)
     g = FreeformGear(k)
+    np.testing.assert_allclose(g.angles, [j * np.pi / 6 for j in range(4)], rtol=1e-15)
+    np.testing.assert_array_equal(g.angles, knot_angles(4, np.pi / 2))
     np.testing.assert_allclose(g.ratio(g.angles), h.ratio(g.angles), rtol=1e-14)
     # a shorter free-form range samples the law there; a longer one holds its last ratio
     np.testing.assert_allclose(sampled_knots(h, 3, np.pi / 4),
