@@ -452,6 +452,22 @@ def test_a_bad_warm_start_is_refused_before_anything_runs(tmp_path, capsys):
         assert not out.exists()
 
 
+def test_a_kept_first_generation_that_does_not_fit_is_refused_on_resume(tmp_path, capsys):
+    """The kept start (warm_start/) is the study's own file, not a --warm-start one: its
+    refusal says so, and leaves it where it is."""
+    scenario = str(tiny(tmp_path, families=("regulator",)))
+    out = tmp_path / "o"
+    kept = out / "warm_start" / "regulator_seed3.json"  # tiny() searches with seed 3
+    kept.parent.mkdir(parents=True)
+    kept.write_text('{"X": [[0.5]], "sources": []}')
+    assert study_main([scenario, "--out", str(out), "--workers", "0", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        "orchestrate study: --resume: kept first generation ") and (
+        "regulator_seed3.json: not the warm start of regulator" in err[0])
+    assert kept.read_text() == '{"X": [[0.5]], "sources": []}'
+
+
 @pytest.mark.slow
 def test_a_warm_started_study_asks_for_the_files_designs_and_replays_them(tmp_path, capsys):
     """--warm-start: the file's regulator design is in the first generation, the start is

@@ -332,6 +332,9 @@ def _warm_starts(args, spec, out: Path) -> dict:
     running = {f.name for f in spec.families}
     try:
         rows = [r for p in files for r in read_fronts(p)]
+    except WarmStartError as exc:
+        raise _Refused(f"{_PROG}: --warm-start: {exc}") from None
+    try:
         starts = {}
         for f in spec.families:
             starts[f.name] = start = load_or_make(
@@ -345,8 +348,8 @@ def _warm_starts(args, spec, out: Path) -> dict:
                         f"(study.families.{f.name}.start_from): run it in the same study "
                         f"(--families {','.join([*missing, f.name])})")
                 start["pending"] = True
-    except WarmStartError as exc:
-        raise _Refused(f"{_PROG}: --warm-start: {exc}") from None
+    except WarmStartError as exc:  # a kept first generation (warm_start/) --resume replays
+        raise _Refused(f"{_PROG}: --resume: kept first generation {exc}") from None
     return {name: s for name, s in starts.items() if s is not None}
 
 
