@@ -56,7 +56,8 @@ def test_lqr_rejects_bad_shapes_and_weights():
         lqr([[0, 1], [0, 0]], [[0], [1]], np.eye(2), [[0.0]])
 
 
-# Weights at the two-beam study's box corners (Q[5] and Q[9..12] at 1e7, Q[3], Q[4], Q[6] at 1e-5):
+# Weights at the corners of the two-beam study's boxes before ed16b49 (Q[5] and Q[9..12] at 1e7,
+# Q[3], Q[4], Q[6] at 1e-5; the boxes are wider since):
 # at R[2] = 10**log10(5e4) (what a log-scaled variable at its 5e4 bound gives) scipy's balanced
 # Riccati solve gives up ("too far from generalized Schur form"). Such knife-edge weights are rare
 # (1 of 2,000 R[2] values here, 1 of 8,755 designs in the two-beam study) but an NSGA-II search
