@@ -374,7 +374,10 @@ MAX_KNOTS = 8
 
 
 def knot_angles(n_knots: int, theta_max: float) -> np.ndarray:
-    """The angles [rad] of a :class:`FreeformGear`'s knots: ``n_knots`` equal steps over the range.
+    """The angles [rad] of a :class:`FreeformGear`'s knots: ``n_knots`` equally spaced angles.
+
+    The first knot is at 0 and the last at ``theta_max``, so ``n_knots - 1`` equal steps
+    span the slew range.
 
     Parameters
     ----------
