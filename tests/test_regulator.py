@@ -57,7 +57,7 @@ def test_lqr_rejects_bad_shapes_and_weights():
 
 
 # Weights at the corners of the two-beam study's boxes before ed16b49 (Q[5] and Q[9..12] at 1e7,
-# Q[3], Q[4], Q[6] at 1e-5; the boxes are wider since):
+# Q[3], Q[4], Q[6] at 1e-5; the convex gear families search these boxes again, the others wider):
 # at R[2] = 10**log10(5e4) (what a log-scaled variable at its 5e4 bound gives) scipy's balanced
 # Riccati solve gives up ("too far from generalized Schur form"). Such knife-edge weights are rare
 # (1 of 2,000 R[2] values here, 1 of 8,755 designs in the two-beam study) but an NSGA-II search
