@@ -622,3 +622,48 @@ def test_a_family_searched_for_robust_settling_is_told_its_own_draws(tmp_path):
                        "--robustness", "2", "--resume"]) == 0
     assert (moved / "evaluations.jsonl").read_text() == before
     assert json.loads((moved / "study.json").read_text())["robustness"] == result["robustness"]
+
+
+def test_a_binding_bound_is_probed_past_it_and_the_probe_is_logged(tmp_path):
+    """The regulator front of one design with Q[3] on its upper bound: probe_bounds simulates
+    that design again (in this process) with Q[3] moved past the bound and nothing else, logs
+    it, and judges it against the front; a replay of the log asks for nothing new."""
+    from orchestrator.design.evaluation_log import EvaluationLog
+    from orchestrator.design.optimizer import Evaluator
+    from orchestrator.study.bounds import PROBE_STEP, probe_bounds
+
+    spec = study_spec(parse_scenario(json.loads(tiny(tmp_path).read_text()), SHIPPED))
+    fam = next(f for f in spec.families if f.name == "regulator")
+    names = fam.problem.names
+    i = names.index("lqr.Q[3]")
+    x = list(fam.problem.x0())  # the seed's weights, but Q[3] on its upper bound
+    x[i] = 1.0
+    log = EvaluationLog.open(tmp_path / "evaluations.jsonl", resume=False)
+    try:
+        at_bound = Evaluator(fam.accurate, None, log).records([x])[0]
+        assert at_bound["feasible"], at_bound["message"]
+        fronts = {f.name: ([at_bound] if f is fam else []) for f in spec.families}
+        found = probe_bounds(spec, fronts, None, log, progress=False)
+        n = len(log.records)
+    finally:
+        log.close()
+    entry = next(e for e in found["regulator"] if e["variable"] == "lqr.Q[3]")
+    assert entry["bound"] == "upper" and entry["binding"]
+    v = fam.problem.variables[i]
+    assert entry["probed_value"] == pytest.approx(v.from_search(1.0 + PROBE_STEP))
+    probe = entry["probe"]
+    assert probe["tried"] == 1 and n == 2  # the design at the bound, and its probe
+    logged = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text()
+              .splitlines()][-1]
+    assert logged["design"]["lqr.Q[3]"] == pytest.approx(entry["probed_value"])
+    assert {k: val for k, val in logged["design"].items() if k != "lqr.Q[3]"} == pytest.approx(
+        {k: val for k, val in at_bound["design"].items() if k != "lqr.Q[3]"})
+    assert probe["feasible"] == int(bool(logged["feasible"]))
+    assert probe["verdict"] in {"edge", "dominated", "between", "widen"}
+    # a replay: every probe is in the log, so nothing is simulated and the verdict is the same
+    log = EvaluationLog.open(tmp_path / "evaluations.jsonl", resume=True)
+    try:
+        again = probe_bounds(spec, fronts, None, log, progress=False, log_only=True)
+    finally:
+        log.close()
+    assert next(e for e in again["regulator"] if e["variable"] == "lqr.Q[3]")["probe"] == probe

@@ -15,7 +15,8 @@ import pytest
 from orchestrator.design.evaluation import constraint_values, objective_terms
 from orchestrator.design.problem import DesignVariable, design_problem
 from orchestrator.scenario import ScenarioError, parse_scenario
-from orchestrator.study.answer import CIRCULAR, CONVEX, answer, at_bounds, moved, nesting
+from orchestrator.study.answer import CIRCULAR, CONVEX, answer, moved, nesting
+from orchestrator.study.bounds import PROBE_STEP, VERDICTS, at_bounds, beyond, probe_points
 from orchestrator.study.fronts import front, knee
 from orchestrator.study.search import (
     compared_change,
@@ -520,6 +521,69 @@ def test_variables_on_a_bound_are_listed(spec):
     low_q1 = dict(inside, **{"lqr.Q[1]": v["lqr.Q[1]"].lower})
     found = at_bounds(fam, [rec("e", 0.01, 2, **low_q1)])
     assert [(b["variable"], b["binding"]) for b in found] == [("lqr.Q[1]", True)]
+
+
+def test_a_bound_is_probed_at_the_front_picks_first_and_only_that_variable_moves(spec):
+    fam = next(f for f in spec.families if f.name == "hyperbolic")
+    v = {x.name: x for x in fam.problem.variables}
+    inside = {n: x.from_search(0.5) for n, x in v.items()}
+    at = dict(inside, **{"drive.c1": v["drive.c1"].lower})
+    # six front points on c1's lower bound, one inside; the pick at 3 s is "d"
+    front = [rec("a", 0.09, 2.1, **at), rec("b", 0.08, 2.2, **at), rec("c", 0.07, 2.4, **at),
+             rec("d", 0.06, 2.9, **at), rec("e", 0.05, 3.2, **inside), rec("f", 0.04, 3.6, **at),
+             rec("g", 0.03, 4.1, **at)]
+    entry = next(b for b in at_bounds(fam, front) if b["variable"] == "drive.c1")
+    value, points = probe_points(fam, front, entry, [3.0, 4.5], most=3)
+    assert value == pytest.approx(v["drive.c1"].from_search(-PROBE_STEP))
+    assert value < v["drive.c1"].lower
+    # the picks at 3 s ("d") and 4.5 s ("g") first, then one more of the others at the bound
+    designs = [fam.problem.design(x) for x in points]
+    i = fam.problem.names.index("drive.c1")
+    assert [x[i] for x in points] == [-PROBE_STEP] * 3
+    for d, src in zip(designs, ["d", "g", "a"], strict=True):
+        want = next(r for r in front if r["key"] == src)["design"]
+        assert d["drive.c1"] == pytest.approx(value)
+        assert all(d[n] == pytest.approx(want[n]) for n in d if n != "drive.c1")
+    # an upper bound is probed above it
+    high = dict(inside, **{"lqr.Q[1]": v["lqr.Q[1]"].upper})
+    entry = next(b for b in at_bounds(fam, [rec("h", 0.05, 3.0, **high)])
+                 if b["variable"] == "lqr.Q[1]")
+    value, points = probe_points(fam, [rec("h", 0.05, 3.0, **high)], entry, [3.0])
+    assert value == pytest.approx(v["lqr.Q[1]"].upper * 10 ** (
+        PROBE_STEP * math.log10(v["lqr.Q[1]"].upper / v["lqr.Q[1]"].lower)))
+    assert len(points) == 1
+
+
+def _probe(key, peak, settle, feasible=True, status="ok", **constraints):
+    return {**rec(key, peak, settle, feasible), "status": status, "constraints": constraints}
+
+
+@pytest.mark.parametrize("probed, verdict, joined, fall, at", [
+    # nothing feasible: the edge, and why (the violated constraints, or the status)
+    ([_probe("p", 0.01, 2.0, False, "infeasible", tip=-0.1, final=0.2),
+      _probe("q", 0.01, 2.0, False, "failed", tip=math.nan)], "edge", 0, 0.0, None),
+    # feasible but dominated by the front
+    ([_probe("p", 0.08, 3.5)], "dominated", 0, 0.0, None),
+    # on the front, between the compared times (2.5 s: not compared; 3 s keeps 0.05)
+    ([_probe("p", 0.055, 2.5)], "between", 1, 0.0, None),
+    # lower than the front's pick at 3 s by 1 %: within the 2 % tolerance
+    ([_probe("p", 0.0495, 3.0)], "between", 1, 0.01, 3.0),
+    # lower by 20 % at 3 s (and at 4 s, where the front's own pick is 0.045)
+    ([_probe("p", 0.04, 3.0)], "widen", 1, 0.2, 3.0),
+    # settles where nothing on the front did: a compared time gains its first design
+    ([_probe("p", 0.09, 1.5)], "widen", 1, 1.0, 2.0),
+])
+def test_what_lies_beyond_a_bound_is_judged_by_the_compared_peaks(probed, verdict, joined, fall,
+                                                                  at):
+    front = [rec("a", 0.05, 3.0), rec("b", 0.045, 4.0)]
+    found = beyond(front, probed, [2.0, 3.0, 4.0], 0.02)
+    assert (found["verdict"], found["joined"], found["at"]) == (verdict, joined, at)
+    assert found["fall"] == pytest.approx(fall)
+    assert found["tried"] == len(probed)
+    assert found["feasible"] == sum(r["feasible"] for r in probed)
+    if verdict == "edge":
+        assert found["broken"] == {"tip": 1, "failed": 1}
+        assert VERDICTS["edge"].startswith("no design is feasible")
 
 
 def test_moved_reports_what_the_accurate_simulation_changed():
@@ -1370,3 +1434,24 @@ def test_a_robust_family_takes_the_designs_an_earlier_run_drew_and_only_those(mo
     assert [r["key"] for r in got] == ["drawn", "broken"]
     assert got[0][ROBUST]["settling"] == 9.5
     assert "late" not in asked and set(asked) == {"drawn", "nominal", "broken"}
+
+
+def test_the_report_gives_each_bound_its_probe_and_verdict():
+    from orchestrator.study.report import bounds_section
+
+    probe = {"tried": 3, "feasible": 2, "joined": 1, "fall": 0.123, "at": 9.0,
+             "broken": {"final_angle": 1}, "verdict": "widen"}
+    fams = {"regulator": {"at_bounds": [
+        {"variable": "lqr.Q[4]", "bound": "upper", "value": 1e10, "points": 16,
+         "binding": True, "probed_value": 2.09e10, "probe": probe},
+        {"variable": "lqr.Q[3]", "bound": "lower", "value": 1e-6, "points": 2,
+         "binding": False}]},
+        "robust": {"at_bounds": [{"variable": "lqr.Q[1]", "bound": "lower", "value": 0.25,
+                                  "points": 1, "binding": True}]}}
+    text = "\n".join(bounds_section(fams))
+    assert ("| regulator | lqr.Q[4] | upper | 1e+10 | 16 | **yes** | 2.09e+10 | 2 / 3 | 1 | "
+            "final_angle (1) | **widen**: 12.3 % at 9 s |") in text
+    assert "| regulator | lqr.Q[3] | lower | 1e-06 | 2 | no | - | - | - | - | - |" in text
+    assert "| robust | lqr.Q[1] | lower | 0.25 | 1 | **yes** | - | - | - | - | - |" in text
+    assert all(f"*{k}*" in text for k in VERDICTS)
+    assert bounds_section({"regulator": {"at_bounds": []}})[2].startswith("No variable")

@@ -1,4 +1,4 @@
-"""What the fronts answer: families compared at equal settling times, binding bounds, robustness.
+"""What the fronts answer: families compared at equal settling times, and under the draws.
 
 "Is a noncircular gear worth it, and when": at each settling time of the comparison, the
 smallest peak tip deflection of each family's (re-simulated) front among its designs settled
@@ -13,18 +13,14 @@ from __future__ import annotations
 import math
 
 from ..cosim.comparison import component_for
-from ..errors import RegulatorDesignError
 from .search import objectives_of
 
 __all__ = ["CIRCULAR", "CONVEX", "NONCIRCULAR", "family_kind", "best_at", "equal_settling",
-           "answer", "nesting", "NESTING_TOLERANCE", "at_bounds", "BOUND_FRACTION", "moved",
+           "answer", "nesting", "NESTING_TOLERANCE", "moved",
            "peak_order", "ORDER_WORDS", "robust_verdict", "settled_draws"]
 
 CIRCULAR, CONVEX, NONCIRCULAR = "circular", "noncircular, convex", "noncircular, not convex"
 """The kinds of family: circular gears; noncircular and manufacturable; noncircular only."""
-
-BOUND_FRACTION = 0.01
-"""A variable within this fraction of its search range from a bound sits on that bound."""
 
 
 def family_kind(spec, family) -> str:
@@ -131,43 +127,6 @@ def nesting(families, fronts: dict, limits) -> list[dict]:
                                    "inner": objectives_of(b)[0]})
             out.append({"outer": fam.name, "inner": inner, "behind": behind})
     return out
-
-
-def at_bounds(family, front) -> list[dict]:
-    """The design variables within :data:`BOUND_FRACTION` of a bound on the front.
-
-    Categorical variables have no bounds to sit on. Each entry: ``variable``, ``bound``
-    ("lower" or "upper"), its ``value``, the number of front ``points`` there, and
-    ``binding``: False for an LQR weight at its lower bound on every such point when a
-    thousand times smaller a weight gives the same gains (to 1e-6 of the largest): the weight
-    is zero in effect, and nothing lies beyond the bound.
-    """
-    out = []
-    for v in family.problem.variables:
-        if v.choices:
-            continue
-        for side, bound in (("lower", v.lower), ("upper", v.upper)):
-            near = [r for r in front if v.name in r.get("design", {}) and
-                    (v.to_search(r["design"][v.name]) <= BOUND_FRACTION if side == "lower"
-                     else v.to_search(r["design"][v.name]) >= 1.0 - BOUND_FRACTION)]
-            if near:
-                binding = not (side == "lower" and v.name.startswith("lqr.") and all(
-                    _zero_weight(family.problem, r["design"], v.name) for r in near))
-                out.append({"variable": v.name, "bound": side, "value": bound,
-                            "points": len(near), "binding": binding})
-    return out
-
-
-def _zero_weight(problem, design: dict, name: str) -> bool:
-    """Whether the LQR weight ``name`` of ``design`` no longer changes the gains."""
-    a = problem.parameters(design)
-    try:
-        b = problem.parameters(dict(design, **{name: design[name] * 1e-3}))
-    except RegulatorDesignError:  # a smaller weight has no LQR: the weight matters
-        return False
-    gains = [k for k in a if ".G[" in k]
-    scale = max((abs(a[k]) for k in gains), default=0.0)
-    return bool(gains) and max(abs(a[k] - b[k]) for k in gains) <= 1e-6 * scale
 
 
 def moved(pairs) -> dict:

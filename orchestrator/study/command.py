@@ -24,6 +24,7 @@ from ..files import atomic_write_text, json_default
 from ..scenario import ScenarioError, load_scenario
 from ..stopping import StopRequest
 from .answer import answer, equal_settling, family_kind, nesting
+from .bounds import probe_bounds
 from .earlier import logged_designs, logged_told_designs, run_alone
 from .fronts import front, fronts_csv, knee, plot_fronts, plot_hypervolume
 from .knees import knee_scenario, write_knee
@@ -426,7 +427,9 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     if draws > 0 and knees:
         settled = _settled_in_every_draw(spec, candidates, kinds, client, log, draws, out,
                                          stop, progress)
-    result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds)
+    bounds = probe_bounds(spec, fronts, client, log, should_stop=stop, progress=progress,
+                          log_only=args.replay_only)
+    result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds, bounds)
     result["equal_settling"] = table
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
     for fam in spec.families:

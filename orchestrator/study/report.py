@@ -8,17 +8,17 @@ from .answer import (
     CIRCULAR,
     CONVEX,
     ORDER_WORDS,
-    at_bounds,
     moved,
     peak_order,
     robust_verdict,
     settled_draws,
 )
+from .bounds import PROBE_STEP, VERDICTS, at_bounds, probe_summary
 from .fronts import COLUMNS
 from .robust_answer import worst_settling
 from .search import compared_change
 
-__all__ = ["REPORT_TITLE", "report_markdown", "summary_json"]
+__all__ = ["REPORT_TITLE", "bounds_section", "report_markdown", "summary_json"]
 
 REPORT_TITLE = "# Design study: "
 
@@ -37,7 +37,8 @@ def _terms(rec) -> dict:
     return {name: terms.get(name) for name, _ in COLUMNS}
 
 
-def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds) -> dict:
+def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds,
+                 bounds=None) -> dict:
     """The numbers of the report, for scripts.
 
     Parameters
@@ -50,6 +51,10 @@ def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds) -> 
         Family -> (search record, accurate record) of every re-simulated design.
     knees, seeds, robustness, kinds : dict
         Family -> knee, case -> accurate record, subject -> draw summary, family -> kind.
+    bounds : dict, optional
+        Family -> its variables on a bound, probed past it
+        (:func:`~orchestrator.study.bounds.probe_bounds`); by default listed only
+        (:func:`~orchestrator.study.bounds.at_bounds`).
     """
     out = {"scenario": str(spec.scenario.source), "search": spec.search,
            "reference": list(spec.reference), "accurate": spec.accurate, "families": {},
@@ -70,7 +75,8 @@ def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds) -> 
                               for st in ("ok", "infeasible", "failed", "diverged")},
                  "search_front": len(pairs[fam.name]), "front_size": len(fronts[fam.name]),
                  "resimulation": moved(pairs[fam.name]),
-                 "at_bounds": at_bounds(fam, fronts[fam.name])}
+                 "at_bounds": (bounds[fam.name] if bounds is not None
+                               else at_bounds(fam, fronts[fam.name]))}
         if k is not None:
             entry["knee"] = {**_terms(k["record"]), "convexity_margin": k["convexity_margin"],
                              "design": k["record"]["design"], "key": k["record"]["key"]}
@@ -260,18 +266,34 @@ def _fronts(fams) -> list[str]:
         dp = "-" if not math.isfinite(m["tip_peak"]) else f"{100 * m['tip_peak']:.2f} %"
         lines.append(f"| {fam} | {e['search_front']} | {e['front_size']} | {dp} | "
                      f"{_f(m['tip_settling_time'], 3)} | {m['changed_feasibility']} |")
-    lines += ["", "### Design variables on a bound of their box", ""]
+    return lines + [""] + bounds_section(fams)
+
+
+def bounds_section(fams: dict) -> list[str]:
+    """The report's lines on the variables at a bound (``fams``: study.json's families)."""
+    lines = ["### Design variables on a bound of their box", ""]
     bound = [(fam, b) for fam, e in fams.items() for b in e["at_bounds"]]
     if not bound:
         lines.append("No variable of any re-simulated front lies within 1 % of a bound.")
-    else:
-        lines += ["Within 1 % of the bound (in the search coordinate). Not binding: an LQR "
-                  "weight so small that a thousand times less gives the same gains (it is "
-                  "zero in effect).", "",
-                  "| family | variable | bound | value | front points | binding |",
-                  "|---|---|---|---|---|---|"]
-        lines += [f"| {fam} | {b['variable']} | {b['bound']} | {_f(b['value'])} | "
-                  f"{b['points']} | {'**yes**' if b['binding'] else 'no'} |" for fam, b in bound]
+        return lines + [""]
+    lines += ["Within 1 % of the bound (in the search coordinate). Not binding: an LQR "
+              "weight so small that a thousand times less gives the same gains (it is "
+              "zero in effect). Each binding bound is probed: up to 8 of the front's designs "
+              f"there (its compared picks first) with that variable moved {100 * PROBE_STEP:g} % "
+              "of its search range past the bound, nothing else changed, simulated again "
+              "(a robust family's bounds are not probed: its draws chose its front). Verdicts: "
+              + "; ".join(f"*{k}*: {v}" for k, v in VERDICTS.items()) + ".", "",
+              "| family | variable | bound | value | front points | binding | probed at | "
+              "feasible / tried | join the front | why infeasible | verdict |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for fam, b in bound:
+        p = b.get("probe")
+        probe = (["-"] * 4 if not p else
+                 [_f(b["probed_value"]), f"{p['feasible']} / {p['tried']}", str(p["joined"]),
+                  ", ".join(f"{n} ({c})" for n, c in p["broken"].items()) or "-"])
+        lines.append(f"| {fam} | {b['variable']} | {b['bound']} | {_f(b['value'])} | "
+                     f"{b['points']} | {'**yes**' if b['binding'] else 'no'} | "
+                     + " | ".join(probe) + f" | {probe_summary(b)} |")
     return lines + [""]
 
 
