@@ -561,7 +561,10 @@ def _probe(key, peak, settle, feasible=True, status="ok", **constraints):
 @pytest.mark.parametrize("probed, verdict, joined, fall, at", [
     # nothing feasible: the edge, and why (the violated constraints, or the status)
     ([_probe("p", 0.01, 2.0, False, "infeasible", tip=-0.1, final=0.2),
-      _probe("q", 0.01, 2.0, False, "failed", tip=math.nan)], "edge", 0, 0.0, None),
+      _probe("q", 0.01, 2.0, False, "failed", tip=math.nan),
+      {**_probe("r", math.nan, math.nan, False, "infeasible", tip=math.nan, final=math.nan),
+       "message": "parameters refused: knot[1]: expected a gear ratio >= min_ratio"}],
+     "edge", 0, 0.0, None),
     # feasible but dominated by the front
     ([_probe("p", 0.08, 3.5)], "dominated", 0, 0.0, None),
     # on the front, between the compared times (2.5 s: not compared; 3 s keeps 0.05)
@@ -582,7 +585,7 @@ def test_what_lies_beyond_a_bound_is_judged_by_the_compared_peaks(probed, verdic
     assert found["tried"] == len(probed)
     assert found["feasible"] == sum(r["feasible"] for r in probed)
     if verdict == "edge":
-        assert found["broken"] == {"tip": 1, "failed": 1}
+        assert found["broken"] == {"tip": 1, "failed": 1, "refused": 1}
         assert VERDICTS["edge"].startswith("no design is feasible")
 
 

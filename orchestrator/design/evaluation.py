@@ -66,14 +66,18 @@ from ..fmu.slave import FmuUnit, InstancePool, ModelExchangeUnit
 from ..scenario import ScenarioError, parse_scenario
 from .problem import constraint_names, files_resolver
 
-__all__ = ["BLOW_UP", "FEASIBILITY_TOLERANCE", "UNKEYED", "unkeyed", "make_task", "task_key",
-           "evaluate", "objective_terms", "constraint_values", "static_constraints", "judge"]
+__all__ = ["BLOW_UP", "FEASIBILITY_TOLERANCE", "REFUSED", "UNKEYED", "unkeyed", "make_task",
+           "task_key", "evaluate", "objective_terms", "constraint_values", "static_constraints",
+           "judge"]
 
 BLOW_UP = 1e6
 """A recorded signal larger than this in magnitude marks the run as diverged."""
 
 FEASIBILITY_TOLERANCE = 1e-9
 """Constraint values >= -this count as satisfied."""
+
+REFUSED = "parameters refused"
+"""How an infeasible record's message starts when the model did not take its parameters."""
 
 _WORKER: dict = {"scenarios": {}, "pool": None}
 _INSTANTIATE_FAILED = "fmi2Instantiate failed"  # orchestrator.fmu.slave's words for it
@@ -355,7 +359,7 @@ def evaluate(task: dict) -> dict:
         _simulate(sc, pool, task, rec, values)
     except (ScenarioError, ParameterError) as exc:
         _check_files(inst.fmu for inst in base.instances.values())  # the file's, not the design's
-        rec["status"], rec["message"] = "infeasible", f"parameters refused: {exc}"
+        rec["status"], rec["message"] = "infeasible", f"{REFUSED}: {exc}"
     except RegulatorDesignError as exc:
         rec["status"], rec["message"] = "failed", str(exc)
     except (CoSimulationError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 
-from ..design.evaluation import FEASIBILITY_TOLERANCE
+from ..design.evaluation import FEASIBILITY_TOLERANCE, REFUSED
 from ..design.optimizer import Evaluator, LogEnded
 from ..errors import RegulatorDesignError
 from .answer import best_at
@@ -157,7 +157,8 @@ def beyond(front, probed, limits, tolerance: float) -> dict:
         ``tried``, ``feasible``: probes, and those feasible; ``joined``: feasible probes on the
         front pooled with them; ``fall`` [1] and ``at`` [s]: the largest fall of a compared
         peak and its time (0 and None when none falls); ``broken``: why the infeasible ones
-        are (constraint name or status -> probes); ``verdict``: a key of :data:`VERDICTS`.
+        are (violated constraint, ``refused`` for parameters the model does not take, or the
+        status of a failed run -> probes); ``verdict``: a key of :data:`VERDICTS`.
     """
     feasible = [r for r in probed if r.get("feasible")]
     pooled = non_dominated(list(front) + feasible)
@@ -175,6 +176,9 @@ def beyond(front, probed, limits, tolerance: float) -> dict:
     broken = Counter()
     for r in probed:
         if r.get("feasible"):
+            continue
+        if str(r.get("message", "")).startswith(REFUSED):
+            broken.update(["refused"])  # the FMU or the gear law takes no such value
             continue
         cons = r.get("constraints") or {}
         names = [n for n, c in cons.items()
