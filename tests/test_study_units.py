@@ -1458,3 +1458,5 @@ def test_the_report_gives_each_bound_its_probe_and_verdict():
     assert "| robust | lqr.Q[1] | lower | 0.25 | 1 | **yes** | - | - | - | - | - |" in text
     assert all(f"*{k}*" in text for k in VERDICTS)
     assert bounds_section({"regulator": {"at_bounds": []}})[2].startswith("No variable")
+    fams["regulator"]["at_bounds"][0]["probe"] = dict(probe, verdict="between", fall=0.004)
+    assert "| between (0.4 % at 9 s) |" in "\n".join(bounds_section(fams))

@@ -38,8 +38,9 @@ PROBE_POINTS = 8
 VERDICTS = {
     "edge": "no design is feasible beyond: the bound is the edge of what works",
     "dominated": "feasible beyond, but none joins the front",
-    "between": "designs beyond join the front, but between the compared settling times: no "
-               "compared peak falls",
+    "between": "designs beyond join the front, but no compared peak falls by more than the "
+               "stopping rule's tolerance for them (they join between the compared times, "
+               "or by less)",
     "widen": "a compared peak falls beyond the bound: widen the box",
 }
 """What each verdict of :func:`beyond` means (the report's legend)."""
@@ -205,6 +206,8 @@ def probe_summary(entry: dict) -> str:
         return "-"
     if p["verdict"] == "widen":
         return f"**widen**: {100 * p['fall']:.1f} % at {p['at']:g} s"
+    if p["verdict"] == "between" and p["at"] is not None:
+        return f"between ({100 * p['fall']:.2g} % at {p['at']:g} s)"
     return p["verdict"]
 
 
