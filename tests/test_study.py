@@ -667,3 +667,32 @@ def test_a_binding_bound_is_probed_past_it_and_the_probe_is_logged(tmp_path):
     finally:
         log.close()
     assert next(e for e in again["regulator"] if e["variable"] == "lqr.Q[3]")["probe"] == probe
+
+
+def test_a_report_stopped_in_its_probes_leaves_the_previous_reports_files(tmp_path,
+                                                                          monkeypatch):
+    """The fronts' files are written with report.md, not before the report's draws and
+    probes: a stop there leaves the previous report's fronts.csv and plots beside its
+    report.md (not new fronts beside an old report), and the resumed run writes them all.
+    (study.json is the runs' clock as well, saved at every generation and at the stop.)"""
+    import orchestrator.study.command as command
+
+    scenario = tiny(tmp_path, families=("regulator",))
+    out = tmp_path / "out"
+    args = [str(scenario), "--out", str(out), "--workers", "0", "--no-progress"]
+    assert study_main(args + ["--generations", "1"]) == 0
+    files = ("fronts.csv", "fronts.png", "hypervolume.png", "report.md")
+    before = {n: (out / n).stat().st_mtime_ns for n in files}
+
+    def stopped(*_args, **_kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(command, "probe_bounds", stopped)
+    assert study_main(args + ["--generations", "2", "--resume"]) != 0
+    assert {n: (out / n).stat().st_mtime_ns for n in files} == before
+    monkeypatch.undo()
+    assert study_main(args + ["--generations", "2", "--resume"]) == 0
+    assert all((out / n).stat().st_mtime_ns > before[n] for n in files)
+    result = json.loads((out / "study.json").read_text())
+    assert result["families"]["regulator"]["generations"] == 2
+    assert [r["complete"] for r in result["runs"]] == [True, False, True]

@@ -404,9 +404,6 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
         written = write_knee(spec, fam, k, out / "knees")
         knees[fam.name] = {"record": k, "raw": json.loads(written["scenario"].read_text()),
                            "convexity_margin": written["convexity_margin"]}
-    atomic_write_text(out / "fronts.csv", fronts_csv(fronts))
-    plot_fronts(fronts, {f: k["record"] for f, k in knees.items()}, seeds, out / "fronts.png")
-    plot_hypervolume({f: r.history for f, r in runs.items()}, out / "hypervolume.png")
     kinds = {f.name: family_kind(spec, f) for f in spec.families}
     table = equal_settling(fronts, spec.comparison)
     answers = answer(fronts, kinds, spec.comparison)
@@ -417,7 +414,6 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
         results = run_robustness(spec, subjects, client, log, draws, progress,
                                  should_stop=stop)
         rob = {name: summary(r) for name, r in results.items()}
-        plot_robustness(results, knees, out / "robustness.png")
         spec.robustness["draws_run"] = draws
     for row in answers:
         for side in (row["circular"], row["convex"]):
@@ -429,6 +425,13 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
                                          stop, progress)
     bounds = probe_bounds(spec, fronts, client, log, should_stop=stop, progress=progress,
                           log_only=args.replay_only)
+    # the fronts' files only now, with the report: a report stopped in its draws or probes
+    # leaves the previous report's files together, not new fronts beside an old report.md
+    atomic_write_text(out / "fronts.csv", fronts_csv(fronts))
+    plot_fronts(fronts, {f: k["record"] for f, k in knees.items()}, seeds, out / "fronts.png")
+    plot_hypervolume({f: r.history for f, r in runs.items()}, out / "hypervolume.png")
+    if rob:
+        plot_robustness(results, knees, out / "robustness.png")
     result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds, bounds)
     result["equal_settling"] = table
     result["nesting"] = nesting(spec.families, fronts, spec.comparison)
