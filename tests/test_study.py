@@ -696,3 +696,44 @@ def test_a_report_stopped_in_its_probes_leaves_the_previous_reports_files(tmp_pa
     result = json.loads((out / "study.json").read_text())
     assert result["families"]["regulator"]["generations"] == 2
     assert [r["complete"] for r in result["runs"]] == [True, False, True]
+
+
+def test_restarts_search_each_family_from_the_next_seeds_and_pool_the_fronts(tmp_path):
+    """search.restarts 2: a second NSGA-II from seed + 1 (a random first generation, its own
+    rule), the same as a run with --seed 4 alone; the front pools both, the report gives each
+    search's compared peaks against the pool; a resume with more restarts replays the first
+    two and runs a third."""
+    from orchestrator.study.search import compared_peaks, feasible_front
+
+    scenario = tiny(tmp_path, families=("regulator",))
+    out, alone = tmp_path / "out", tmp_path / "alone"
+    base = [str(scenario), "--workers", "0", "--no-progress"]
+    assert study_main(base + ["--out", str(alone), "--seed", "4"]) == 0
+    assert study_main(base + ["--out", str(out), "--restarts", "2"]) == 0
+    result = json.loads((out / "study.json").read_text())
+    entry = result["families"]["regulator"]
+    assert entry["seed"] == 3 and [r["seed"] for r in entry["restarts"]] == [4]
+    second = entry["restarts"][0]
+    other = json.loads((alone / "study.json").read_text())["families"]["regulator"]
+    assert second["hypervolume"] == other["hypervolume"]  # seed 4, as a search of its own
+    log = [json.loads(line) for line in (out / "evaluations.jsonl").read_text().splitlines()]
+    searched = [r for r in log if "controller.E_max" not in r["parameters"]]
+    spec = study_spec(parse_scenario(json.loads(scenario.read_text()), SHIPPED))
+    keys = _accurate_keys(log, next(f.accurate for f in spec.families
+                                    if f.name == "regulator"))
+    # the evaluations the search asked for (the accurate runs have other keys)
+    pooled = [r for r in searched if r["key"] not in keys]
+    assert entry["evaluations"] == len(pooled) > entry["hypervolume"][-1]["evaluations"]
+    assert entry["pooled_compared"] == compared_peaks(feasible_front(pooled),
+                                                      spec.comparison)
+    report = (out / "report.md").read_text()
+    assert "### Independent searches" in report
+    assert "| regulator (seed 3) | 1 |" in report and "| regulator (seed 4) | 1 |" in report
+    assert "| regulator | pooled |" in report
+    assert "2 independent searches per family, seeds 3 to 4, pooled" in report
+    n = len(log)
+    assert study_main(base + ["--out", str(out), "--restarts", "3", "--resume"]) == 0
+    again = json.loads((out / "study.json").read_text())["families"]["regulator"]
+    assert [r["seed"] for r in again["restarts"]] == [4, 5]
+    assert again["restarts"][0]["hypervolume"] == second["hypervolume"]
+    assert len((out / "evaluations.jsonl").read_text().splitlines()) > n

@@ -32,7 +32,7 @@ from .report import REPORT_TITLE, report_markdown, summary_json
 from .robust_answer import robust_answer
 from .robust_search import SearchDraws, judged_front, told_view
 from .robustness import design_draws, plot_robustness, run_robustness, summary
-from .search import run_family
+from .search import run_family, searches
 from .section import accurate_evaluation, family_raw, study_objective, study_spec
 from .start_from import labels as start_labels
 from .start_from import pooled_start
@@ -99,6 +99,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="override search.generations (the cap; the convergence rule may stop "
                         "a family earlier)")
     p.add_argument("--seed", type=int, metavar="N", help="override search.seed")
+    p.add_argument("--restarts", type=int, metavar="N",
+                   help="override search.restarts: N independent searches per family (seeds "
+                        "seed .. seed + N - 1, each to its own stopping rule), their designs "
+                        "pooled; the report shows how far each one's front lies from the "
+                        "pool")
     p.add_argument("--families", metavar="A,B", help="run only these families (each once)")
     p.add_argument("--warm-start", action="append", metavar="CSV", default=[],
                    help="start each family's first generation from its designs in a study's "
@@ -128,9 +133,9 @@ def _spec(args):
     except ScenarioError as exc:
         raise _Refused(str(exc)) from None
     for name, value in (("population", args.population), ("generations", args.generations),
-                        ("seed", args.seed)):
+                        ("seed", args.seed), ("restarts", args.restarts)):
         if value is not None:
-            minimum = {"population": 4, "generations": 1, "seed": 0}[name]
+            minimum = {"population": 4, "generations": 1, "seed": 0, "restarts": 1}[name]
             if value < minimum:
                 raise _Refused(f"{_PROG}: --{name}: expected an integer >= {minimum} but "
                                f"found {value}")
@@ -382,16 +387,21 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
                                           warm_start=_start(spec, fam, starts, fronts, out),
                                           draws=draws,
                                           comparison=spec.comparison)
+        for k in range(1, int(spec.search["restarts"])):  # the next seeds, from random
+            again = dict(spec.search, seed=int(spec.search["seed"]) + k)
+            run.restarts.append(run_family(fam, ev, again, spec.reference, progress,
+                                           on_generation=clock.save, draws=draws,
+                                           comparison=spec.comparison))
         # a robust search's front is judged by its draws: designs logged without them
         # (another family's) cannot join it, those an earlier run drew can
-        earlier[fam.name] = (logged_designs(fam, ev, run.records) if draws is None else
-                             logged_told_designs(fam, ev, run.records, SearchDraws(
+        earlier[fam.name] = (logged_designs(fam, ev, run.pooled) if draws is None else
+                             logged_told_designs(fam, ev, run.pooled, SearchDraws(
                                  spec, fam, client, log, out / "knees", should_stop=stop,
                                  log_only=True)))
         fronts[fam.name], pairs[fam.name], candidates[fam.name] = _resimulated_front(
-            fam, run.records + earlier[fam.name], client, log, stop, progress)
+            fam, run.pooled + earlier[fam.name], client, log, stop, progress)
         if draws is not None:
-            judged = front([told_view(r) for r in run.records + earlier[fam.name]])
+            judged = front([told_view(r) for r in run.pooled + earlier[fam.name]])
             told[fam.name] = {**fam.robust, "draws_run": draws.runs,
                               "candidates": len(candidates[fam.name]),
                               "told_at": {t: p[fam.name] for t, p in equal_settling(
@@ -429,7 +439,8 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     # leaves the previous report's files together, not new fronts beside an old report.md
     atomic_write_text(out / "fronts.csv", fronts_csv(fronts))
     plot_fronts(fronts, {f: k["record"] for f, k in knees.items()}, seeds, out / "fronts.png")
-    plot_hypervolume({f: r.history for f, r in runs.items()}, out / "hypervolume.png")
+    plot_hypervolume({label: r.history for f, run in runs.items()
+                      for label, r in searches(f, run)}, out / "hypervolume.png")
     if rob:
         plot_robustness(results, knees, out / "robustness.png")
     result = summary_json(spec, runs, fronts, pairs, knees, seeds, rob, kinds, bounds)
@@ -438,7 +449,7 @@ def _run(args, spec, out: Path, client, log, stop, clock, starts) -> int:
     for fam in spec.families:
         keys = {r["key"] for r in earlier[fam.name]}
         # compared as the search judged them (told_view keeps a nominal record as it is)
-        mine = [told_view(r) for r in runs[fam.name].records]
+        mine = [told_view(r) for r in runs[fam.name].pooled]
         theirs = [told_view(r) for r in earlier[fam.name]]
         result["families"][fam.name]["earlier"] = {
             "designs": len(keys),

@@ -16,7 +16,7 @@ from .answer import (
 from .bounds import PROBE_STEP, VERDICTS, at_bounds, probe_summary
 from .fronts import COLUMNS
 from .robust_answer import worst_settling
-from .search import compared_change
+from .search import compared_change, compared_peaks, feasible_front
 
 __all__ = ["REPORT_TITLE", "bounds_section", "report_markdown", "summary_json"]
 
@@ -44,7 +44,8 @@ def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds,
     Parameters
     ----------
     runs : dict
-        Family -> :class:`~orchestrator.study.search.FamilyRun` (the search).
+        Family -> :class:`~orchestrator.study.search.FamilyRun` (the search, and its
+        restarts: the counts of evaluations and statuses are over all of them).
     fronts : dict
         Family -> the re-simulated front (records of the accurate simulations).
     pairs : dict
@@ -64,12 +65,18 @@ def summary_json(spec, runs, fronts, pairs, knees, seeds, robustness, kinds,
                                    "status": rec.get("status")}
     for fam in spec.families:
         run = runs[fam.name]
-        recs = {r["key"]: r for r in run.records}
+        recs = {r["key"]: r for r in run.pooled}
         k = knees.get(fam.name)
         entry = {"kind": kinds[fam.name], "evaluations": len(recs),
                  "generations": run.generations, "converged": run.converged,
                  "log_ended": run.log_ended, "warm_start": run.warm_start,
-                 "hypervolume": run.history,
+                 "hypervolume": run.history, "seed": run.seed,
+                 "restarts": [{"seed": r.seed, "generations": r.generations,
+                               "converged": r.converged, "log_ended": r.log_ended,
+                               "evaluations": len({x["key"] for x in r.records}),
+                               "hypervolume": r.history} for r in run.restarts],
+                 "pooled_compared": (compared_peaks(feasible_front(run.pooled), spec.comparison)
+                                     if run.restarts else None),
                  "feasible": sum(bool(r.get("feasible")) for r in recs.values()),
                  "statuses": {st: sum(r.get("status") == st for r in recs.values())
                               for st in ("ok", "infeasible", "failed", "diverged")},
@@ -100,7 +107,10 @@ def _header(spec, summary) -> list[str]:
             f"than {100 * conv['tolerance']:g} % over {conv['window']} generations"
             + (f" and so does each compared settling time's smallest peak, by less than "
                f"{100 * conv['compared']:g} %" if conv.get("compared") is not None else "")
-            + f"; seed {s['seed']}. Every front point, knee, seed case and robustness draw below "
+            + (f"; seed {s['seed']}" if int(s.get("restarts", 1)) == 1 else
+               f"; {s['restarts']} independent searches per family, seeds {s['seed']} to "
+               f"{int(s['seed']) + int(s['restarts']) - 1}, pooled")
+            + ". Every front point, knee, seed case and robustness draw below "
             f"is re-simulated with the accurate master ({acc_text}).", "",
             f"Wall time: {summary['total_wall_time']:.0f} s over {len(runs)} run(s) "
             f"({each}); "
@@ -145,14 +155,60 @@ def _convergence(fams, spec) -> list[str]:
              f"generations | compared peaks moved, last {window} generations |",
              "|---|---|---|---|---|---|"]
     for fam, e in fams.items():
-        hv = ", ".join(f"{h['hypervolume']:.4f}" for h in e["hypervolume"][-4:])
-        conv = (f"yes (generation {e['converged']})" if e["converged"] else
-                "**no** (the log ends there: --replay-only)" if e.get("log_ended") else
-                "**no** (generation cap)")
-        moved = _compared_moved(e["hypervolume"], window, spec.comparison)
-        lines.append(f"| {fam} | {e['generations']} | {conv} | {e['evaluations']} | {hv} | "
-                     f"{moved} |")
-    return lines + [""] + _robust_searches(fams) + _warm(fams) + _earlier(fams)
+        restarts = e.get("restarts") or []
+        first = {**e, "evaluations": (e["hypervolume"][-1]["evaluations"]
+                                      if restarts and e["hypervolume"] else e["evaluations"])}
+        for label, r in [(fam if not restarts else f"{fam} (seed {e['seed']})", first)] + [
+                (f"{fam} (seed {r['seed']})", r) for r in restarts]:
+            hv = ", ".join(f"{h['hypervolume']:.4f}" for h in r["hypervolume"][-4:])
+            conv = (f"yes (generation {r['converged']})" if r["converged"] else
+                    "**no** (the log ends there: --replay-only)" if r.get("log_ended") else
+                    "**no** (generation cap)")
+            moved = _compared_moved(r["hypervolume"], window, spec.comparison)
+            lines.append(f"| {label} | {r['generations']} | {conv} | {r['evaluations']} | "
+                         f"{hv} | {moved} |")
+    return (lines + [""] + _restarts(fams, spec) + _robust_searches(fams) + _warm(fams)
+            + _earlier(fams))
+
+
+def _restarts(fams, spec) -> list[str]:
+    """Each independent search's smallest peak at the compared times against the pool."""
+    used = {f: e for f, e in fams.items() if e.get("restarts")}
+    if not used:
+        return []
+    times = list(spec.comparison)
+    lines = ["### Independent searches", "",
+             "Each family was searched more than once (`search.restarts`: the next seeds, "
+             "each from a random first generation and to its own stopping rule), and its "
+             "front pools them. The smallest peak tip deflection [m] of each search's own "
+             "front (search values) among designs settled by each compared time, and the "
+             "pool's; the last column is how far above the pool a search's front lies at "
+             "worst: what one search alone would have reported.", "",
+             "| family | search | " + " | ".join(f"{t:g} s" for t in times)
+             + " | most above the pool |", "|" + "---|" * (len(times) + 3)]
+    for fam, e in used.items():
+        pool = e["pooled_compared"]
+        for seed, history in [(e["seed"], e["hypervolume"])] + [
+                (r["seed"], r["hypervolume"]) for r in e["restarts"]]:
+            own = history[-1]["compared"] if history else [None] * len(times)
+            worst, at = _most_above(own, pool, times)
+            lines.append(f"| {fam} | seed {seed} | " + " | ".join(_f(v) for v in own)
+                         + f" | {worst if at is None else f'{worst} ({at:g} s)'} |")
+        lines.append(f"| {fam} | pooled | " + " | ".join(_f(v) for v in pool) + " | - |")
+    return lines + [""]
+
+
+def _most_above(own, pool, times) -> tuple[str, float | None]:
+    """The largest excess of ``own`` over ``pool`` at a compared time: ('+12 %', 9.0)."""
+    worst, at = 0.0, None
+    for t, a, b in zip(times, own, pool, strict=True):
+        if b is None:
+            continue
+        if a is None:
+            return "none settled", float(t)
+        if a / b - 1.0 > worst:
+            worst, at = a / b - 1.0, float(t)
+    return (f"{100 * worst:+.0f} %" if at is not None else "0 %"), at
 
 
 def _corners(corners) -> str:

@@ -44,7 +44,7 @@ from .section import TIP_PEAK, TIP_SETTLING
 
 __all__ = ["PENALTY", "FamilyRun", "to_problem_coordinates", "to_unit_cube", "objectives_of",
            "run_family", "hypervolume", "feasible_front", "compared_peaks", "compared_change",
-           "converged_at"]
+           "converged_at", "searches"]
 
 PENALTY = 1e6
 """Objective values NSGA-II sees for a design that has none (not simulated)."""
@@ -74,6 +74,11 @@ class FamilyRun:
     warm_start : dict or None
         Where the first generation came from (:mod:`orchestrator.study.warm`): ``sources``,
         ``rows``, ``outside_box``, ``designs``; None for a random one.
+    seed : int or None
+        NSGA-II's seed.
+    restarts : list of FamilyRun
+        The family's further independent searches (``search.restarts``: the next seeds, each
+        from a random first generation), whose designs the family's front pools.
     """
 
     family: object
@@ -83,6 +88,13 @@ class FamilyRun:
     converged: int | None = None
     log_ended: bool = False
     warm_start: dict | None = None
+    seed: int | None = None
+    restarts: list = field(default_factory=list)
+
+    @property
+    def pooled(self) -> list:
+        """The records of this search and of every restart, in that order."""
+        return self.records + [r for again in self.restarts for r in again.records]
 
 
 def to_problem_coordinates(family, x) -> np.ndarray:
@@ -309,15 +321,16 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
     rule = search["convergence"]
     algorithm.setup(space, termination=("n_gen", generations), seed=int(search["seed"]),
                     verbose=False)
-    run = FamilyRun(family)
+    run = FamilyRun(family, seed=int(search["seed"]))
     if warm_start is not None:
         run.warm_start = {k: warm_start[k] for k in ("sources", "rows", "outside_box",
                                                       "designs")}
     while algorithm.has_next() and run.converged is None:
         pop = algorithm.ask()
         X = pop.get("X")
-        bar = (tqdm(total=len(X), desc=f"{family.name} generation {run.generations + 1}/"
-                    f"{generations}", unit="eval", leave=True, dynamic_ncols=True)
+        bar = (tqdm(total=len(X), desc=f"{family.name} (seed {run.seed}) generation "
+                    f"{run.generations + 1}/{generations}", unit="eval", leave=True,
+                    dynamic_ncols=True)
                if progress else None)
         evaluator.progress = bar
         try:
@@ -350,3 +363,14 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
         if on_generation is not None:
             on_generation(run)
     return run
+
+
+def searches(name: str, run: FamilyRun) -> list:
+    """``(label, FamilyRun)`` of each search of family ``name``.
+
+    ``name`` alone for a family searched once, ``"name (seed s)"`` for each of several
+    (``search.restarts``).
+    """
+    if not run.restarts:
+        return [(name, run)]
+    return [(f"{name} (seed {r.seed})", r) for r in [run] + run.restarts]

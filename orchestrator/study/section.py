@@ -33,7 +33,7 @@ MODAL_PEAK, TORQUE = "q1_peak", "peak_torque"
 """Reported when the section names them: peak |objectives.modal|, peak |objectives.torque|."""
 
 SEARCH_DEFAULTS = {"method": "NSGA-II", "population": 16, "generations": 10, "seed": 1,
-                   "convergence": {"tolerance": 0.005, "window": 3}}
+                   "restarts": 1, "convergence": {"tolerance": 0.005, "window": 3}}
 ROBUSTNESS_DEFAULTS = {"draws": 0, "spread": 0.1, "seed": 1, "corners": [],
                        "parameters": ["beam.EI", "beam.rho", "drive.Kt", "drive.Ra",
                                       "drive.Kb", "drive.Im"]}
