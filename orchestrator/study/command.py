@@ -58,13 +58,17 @@ files in DIR:
 
 the search evaluates designs with study.evaluation; every front point, knee, seed case and
 robustness draw is simulated again with study.accurate (the model-exchange master by default)
-before it is reported or drawn.
+before it is reported or drawn. A variable on a bound of its box on a front is probed: up to
+8 of the designs there, with it moved 2 % of its range past the bound, simulated again (the
+report's verdict says whether a compared peak falls there, i.e. whether to widen the box).
+fronts.csv, the plots and report.md are written last, together (the knee files before the draws).
 
 resuming: after a crash or kill -9 run the same command with --resume: NSGA-II replays the
 designs it asked for from the log and simulates only the rest. The budget (--population,
---generations, search.convergence), the robustness draws and the families (a new one, a
-widened box) may change on --resume: a larger --generations goes on where the first run
-stopped, a new family is searched while the others come from the log. --resume
+--generations, --restarts, search.convergence), the robustness draws and the families (a
+new one, a widened box) may change on --resume: a larger --generations goes on where the first
+run stopped, a larger --restarts adds searches from the next seeds, a new family is searched
+while the others come from the log. --resume
 --replay-only searches nothing new: it reports what the log holds (each family up to the
 last generation the log completes).
 """
