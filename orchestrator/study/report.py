@@ -433,7 +433,8 @@ def _settled(summary) -> list[str]:
              "peaks, with the draws' 5-95 % range and latest settling). \"Designs tried\" "
              "counts the designs whose draws were asked for at that time, \"draws run\" the "
              "draws it asked for that no earlier time had (simulated, or read from the log "
-             "when an earlier run had them).", "",
+             "when an earlier run had them; asked as many at a time as the cluster has "
+             "workers, so this count, not the answer, depends on the cluster).", "",
              "| settled by [s] | best circular | best convex noncircular | peak change | "
              "under the draws | designs tried | draws run |",
              "|---|---|---|---|---|---|---|"]
