@@ -1460,3 +1460,13 @@ def test_the_report_gives_each_bound_its_probe_and_verdict():
     assert bounds_section({"regulator": {"at_bounds": []}})[2].startswith("No variable")
     fams["regulator"]["at_bounds"][0]["probe"] = dict(probe, verdict="between", fall=0.004)
     assert "| between (0.4 % at 9 s) |" in "\n".join(bounds_section(fams))
+
+
+def test_a_search_is_measured_against_the_pool_at_the_compared_times():
+    from orchestrator.study.report import _most_above
+
+    times = [2.0, 3.0, 4.0]
+    assert _most_above([None, 0.05, 0.04], [None, 0.05, 0.02], times) == ("+100 %", 4.0)
+    # the pool has a design settled by 3 s and this search none: it is not there at all
+    assert _most_above([None, None, 0.02], [None, 0.05, 0.02], times) == ("none settled", 3.0)
+    assert _most_above([0.1, 0.05, 0.02], [0.1, 0.05, 0.02], times) == ("0 %", None)
