@@ -476,7 +476,7 @@ _AT_1_TO_1 = {"family": "shaping", "at": {"drive.Np": 9.3e-3 / 1.1}}
     (lambda f: f["shaping_ratio"].update(contains=["hyperbolic"]),
      "expected hyperbolic's design variable drive.c1 among shaping_ratio's"),
     (lambda f: f["shaping_ratio"]["variables"][8].update(upper=3.0),
-     "expected shaping_ratio's box of setpoint.T to hold shaping's [0.2, 6] but found [0.2, 3]"),
+     "expected shaping_ratio's box of setpoint.T to hold shaping's [0.2, 8] but found [0.2, 3]"),
     (lambda f: f["shaping_ratio"]["variables"][11].update(choices=[0, 1]),
      "expected shaping_ratio's box of setpoint.shaper to hold shaping's [1, 2] but found [0, 1]"),
     (lambda f: f["shaping_ratio"].update(regulator={"plant": "drive"}),
