@@ -121,9 +121,10 @@ def probe_points(family, front, entry: dict, limits, most: int = PROBE_POINTS):
     chosen = []
     for lim in limits:
         pick = best_at(front, lim)
-        if pick is not None and pick["key"] in keys and pick not in chosen:
+        if pick is not None and pick["key"] in keys:
+            keys.discard(pick["key"])  # each design once
             chosen.append(pick)
-    rest = sorted((r for r in near if r not in chosen), key=lambda r: objectives_of(r)[1])
+    rest = sorted((r for r in near if r["key"] in keys), key=lambda r: objectives_of(r)[1])
     room = max(0, most - len(chosen))
     if rest and room:
         step = len(rest) / min(room, len(rest))
@@ -195,7 +196,7 @@ def beyond(front, probed, limits, tolerance: float) -> dict:
     else:
         verdict = "widen"
     return {"tried": len(probed), "feasible": len(feasible), "joined": joined,
-            "fall": fall if at is not None else 0.0, "at": at,
+            "fall": fall, "at": at,
             "broken": dict(broken.most_common()), "verdict": verdict}
 
 

@@ -16,7 +16,7 @@ from .answer import (
 from .bounds import PROBE_STEP, VERDICTS, at_bounds, probe_summary
 from .fronts import COLUMNS
 from .robust_answer import worst_settling
-from .search import compared_change, compared_peaks, feasible_front
+from .search import compared_change, compared_peaks, feasible_front, search_label
 
 __all__ = ["REPORT_TITLE", "bounds_section", "report_markdown", "summary_json"]
 
@@ -155,11 +155,9 @@ def _convergence(fams, spec) -> list[str]:
              f"generations | compared peaks moved, last {window} generations |",
              "|---|---|---|---|---|---|"]
     for fam, e in fams.items():
-        restarts = e.get("restarts") or []
-        first = {**e, "evaluations": (e["hypervolume"][-1]["evaluations"]
-                                      if restarts and e["hypervolume"] else e["evaluations"])}
-        for label, r in [(fam if not restarts else f"{fam} (seed {e['seed']})", first)] + [
-                (f"{fam} (seed {r['seed']})", r) for r in restarts]:
+        several = bool(e.get("restarts"))
+        for r in _searches(e):
+            label = search_label(fam, r["seed"], several)
             hv = ", ".join(f"{h['hypervolume']:.4f}" for h in r["hypervolume"][-4:])
             conv = (f"yes (generation {r['converged']})" if r["converged"] else
                     "**no** (the log ends there: --replay-only)" if r.get("log_ended") else
@@ -169,6 +167,18 @@ def _convergence(fams, spec) -> list[str]:
                          f"{hv} | {moved} |")
     return (lines + [""] + _restarts(fams, spec) + _robust_searches(fams) + _warm(fams)
             + _earlier(fams))
+
+
+def _searches(e) -> list[dict]:
+    """Each search of a family's study.json entry: the first, then its restarts.
+
+    Each with ``seed``, ``generations``, ``converged``, ``log_ended``, ``evaluations`` (the
+    first's own, not the pool's) and ``hypervolume`` (the history).
+    """
+    restarts = e.get("restarts") or []
+    first = {**e, "evaluations": (e["hypervolume"][-1]["evaluations"]
+                                  if restarts and e["hypervolume"] else e["evaluations"])}
+    return [first] + restarts
 
 
 def _restarts(fams, spec) -> list[str]:
@@ -188,11 +198,11 @@ def _restarts(fams, spec) -> list[str]:
              + " | most above the pool |", "|" + "---|" * (len(times) + 3)]
     for fam, e in used.items():
         pool = e["pooled_compared"]
-        for seed, history in [(e["seed"], e["hypervolume"])] + [
-                (r["seed"], r["hypervolume"]) for r in e["restarts"]]:
+        for r in _searches(e):
+            history = r["hypervolume"]
             own = history[-1]["compared"] if history else [None] * len(times)
             worst, at = _most_above(own, pool, times)
-            lines.append(f"| {fam} | seed {seed} | " + " | ".join(_f(v) for v in own)
+            lines.append(f"| {fam} | seed {r['seed']} | " + " | ".join(_f(v) for v in own)
                          + f" | {worst if at is None else f'{worst} ({at:g} s)'} |")
         lines.append(f"| {fam} | pooled | " + " | ".join(_f(v) for v in pool) + " | - |")
     return lines + [""]

@@ -44,7 +44,7 @@ from .section import TIP_PEAK, TIP_SETTLING
 
 __all__ = ["PENALTY", "FamilyRun", "to_problem_coordinates", "to_unit_cube", "objectives_of",
            "run_family", "hypervolume", "feasible_front", "compared_peaks", "compared_change",
-           "converged_at", "searches"]
+           "converged_at", "search_label", "searches"]
 
 PENALTY = 1e6
 """Objective values NSGA-II sees for a design that has none (not simulated)."""
@@ -365,12 +365,16 @@ def run_family(family, evaluator, search: dict, reference, progress: bool = True
     return run
 
 
-def searches(name: str, run: FamilyRun) -> list:
-    """``(label, FamilyRun)`` of each search of family ``name``.
+def search_label(name: str, seed, several: bool) -> str:
+    """A search's label in the report and plots.
 
-    ``name`` alone for a family searched once, ``"name (seed s)"`` for each of several
+    ``name``, or ``"name (seed s)"`` when the family was searched more than once
     (``search.restarts``).
     """
-    if not run.restarts:
-        return [(name, run)]
-    return [(f"{name} (seed {r.seed})", r) for r in [run] + run.restarts]
+    return f"{name} (seed {seed})" if several else name
+
+
+def searches(name: str, run: FamilyRun) -> list:
+    """``(label, FamilyRun)`` of each search of family ``name`` (:func:`search_label`)."""
+    return [(search_label(name, r.seed, bool(run.restarts)), r)
+            for r in [run] + run.restarts]
